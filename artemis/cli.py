@@ -1,0 +1,50 @@
+"""The ``artemis`` command: dispatches each sub-command to the module that owns it.
+
+Sub-command modules are imported lazily, so ``artemis serve`` never imports torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": (
+        "artemis.model.demo:main",
+        "forward pass of a config on a random scene: plan + routing",
+    ),
+    "world": ("artemis.world.cli:main", "generate / show synthetic NAVSIM-format data"),
+    "cache": ("artemis.model.data.cache_cli:main", "build the training feature cache"),
+    "train": ("artemis.model.train:main", "staged (and distributed) training"),
+    "export": ("artemis.export.cli:main", "checkpoint -> ONNX bundle"),
+    "serve": ("artemis.service.cli:main", "serve a bundle over HTTP"),
+    "eval": ("artemis.model.evaluate:main", "PDMS / EPDMS evaluation of a planner"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: artemis COMMAND [ARGS...]", "", "commands:"]
+    lines += [f"  {name:<8} {help_}" for name, (_, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in {"-h", "--help"}:
+        print(_usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"artemis: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module_name, func_name = COMMANDS[name][0].split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        print(f"artemis {name}: not available ({exc}); install the extra it needs", file=sys.stderr)
+        return 2
+    return int(getattr(module, func_name)(rest) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,119 @@
+"""Torch-free preprocessing and target conventions shared by training, data and serving.
+
+These dataclasses are the single source of truth for how sensors become feature arrays and
+how targets are laid out; the model config embeds them and the bundle manifest records them,
+so the service builds features with exactly the parameters the model was trained with.
+Defaults follow NAVSIM's Transfuser (reference/navsim.md §3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Front-camera stitching: crop l0/f0/r0 as NAVSIM's Transfuser, concat, resize.
+
+    The crop is given for NAVSIM's 1920×1080 images (28 px top/bottom, 416 px at the sides
+    of l0 and r0) and scales with the raw image size, so smaller synthetic images stitch the
+    same field of view.
+    """
+
+    width: int = 1024
+    height: int = 256
+    reference_width: int = 1920
+    reference_height: int = 1080
+    crop_top_bottom: int = 28
+    crop_sides: int = 416
+    cameras: tuple[str, ...] = ("cam_l0", "cam_f0", "cam_r0")
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """BEV histogram of the merged point cloud (Transfuser: 256×256 over [-32, 32]² m)."""
+
+    min_x: float = -32.0
+    max_x: float = 32.0
+    min_y: float = -32.0
+    max_y: float = 32.0
+    pixels_per_meter: float = 4.0
+    hist_max_per_pixel: float = 5.0
+    max_height: float = 100.0
+    split_height: float = 0.2
+    use_ground_plane: bool = False
+    max_points: int = 2_000_000
+
+    @property
+    def width(self) -> int:
+        return round((self.max_y - self.min_y) * self.pixels_per_meter)
+
+    @property
+    def height(self) -> int:
+        return round((self.max_x - self.min_x) * self.pixels_per_meter)
+
+    @property
+    def channels(self) -> int:
+        return 2 if self.use_ground_plane else 1
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Trajectory sampling: NAVSIM's 8 poses (x, y, heading) at 0.5 s in the current ego frame."""
+
+    num_poses: int = 8
+    interval_s: float = 0.5
+
+    @property
+    def horizon_s(self) -> float:
+        return self.num_poses * self.interval_s
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """Training targets (Transfuser): agents and the BEV semantic map."""
+
+    num_agents: int = 30
+    agent_range_m: float = 32.0
+    bev_pixel_size: float = 0.25
+    bev_height: int = 128
+    bev_width: int = 256
+    bev_num_classes: int = 7
+    bev_map_radius: float = 32.0
+
+
+STATUS_DIM = 8  # driving command one-hot (4) + velocity (2) + acceleration (2)
+DRIVING_COMMANDS: tuple[str, ...] = ("left", "straight", "right", "unknown")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Everything that turns a sensor payload into model inputs and targets."""
+
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> FeatureConfig:
+        return cls(
+            camera=_build(CameraConfig, data.get("camera", {})),
+            lidar=_build(LidarConfig, data.get("lidar", {})),
+            trajectory=_build(TrajectoryConfig, data.get("trajectory", {})),
+            target=_build(TargetConfig, data.get("target", {})),
+        )
+
+
+def _build(cls: type, data: dict[str, Any]) -> Any:
+    """Build a flat frozen dataclass from a dict, rejecting unknown keys with a clear message."""
+    known = {f.name for f in fields(cls)}
+    unknown = set(data) - known
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return cls(**values)

@@ -1,0 +1,202 @@
+"""One set of dataclasses for every ARTEMIS variant; ``paper`` and ``demo`` are two presets.
+
+A config round-trips through JSON (``save``/``load``) and every checkpoint carries its resolved
+config (``to_dict``). Ablations used by the paper's tables are fields here, not code forks.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
+from typing import Any, Literal, get_type_hints
+
+from artemis.core.config import CameraConfig, FeatureConfig, LidarConfig, TargetConfig
+
+Dispatch = Literal["batch-reallocation", "dense", "per-sample"]
+RoutingMode = Literal["learned", "forced", "command"]
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """A ResNet with basic blocks (ResNet-34: blocks (3, 4, 6, 3), channels 64..512)."""
+
+    blocks: tuple[int, ...] = (3, 4, 6, 3)
+    channels: tuple[int, ...] = (64, 128, 256, 512)
+    stem_channels: int = 64
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """Transfuser: image + LiDAR ResNets fused by a GPT after each of the 4 stages."""
+
+    image_backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    lidar_backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    image_anchors: tuple[int, int] = (8, 32)
+    lidar_anchors: tuple[int, int] = (8, 8)
+    gpt_layers: int = 2
+    gpt_heads: int = 4
+    gpt_block_exp: int = 4
+    gpt_dropout: float = 0.1
+    bev_features_channels: int = 64
+    bev_down_sample_factor: int = 4
+    bev_upsample_factor: int = 2
+    d_model: int = 256
+    d_ffn: int = 1024
+    num_heads: int = 8
+    decoder_layers: int = 3
+    dropout: float = 0.0
+    num_agents: int = 30
+    pretrained_image_weights: str | None = None
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Autoregressive MoE planner (paper §III-B)."""
+
+    d_model: int = 256
+    num_heads: int = 8
+    d_ffn: int = 1024
+    dropout: float = 0.0
+    num_steps: int = 8
+    encoder_layers: int = 1
+    num_private_experts: int = 5
+    num_shared_experts: int = 1
+    top_k: int = 2
+    router_hidden: int = 64
+    expert_layers: int = 2
+    dispatch: Dispatch = "batch-reallocation"
+    routing: RoutingMode = "learned"
+    autoregressive: bool = True
+    use_moe: bool = True
+    min_sigma: float = 1e-3
+
+
+@dataclass(frozen=True)
+class RefinementConfig:
+    """Semantic-kinematic refinement followed by cascaded cross-attention (paper §III-C)."""
+
+    enabled: bool = True
+    semantic_channels: tuple[int, ...] = (32, 64, 128)
+    gru_hidden: int = 256
+    cross_attention_layers: int = 2
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    trajectory: float = 0.0
+    nll: float = 0.0
+    bev_semantic: float = 0.0
+    agent_class: float = 0.0
+    agent_box: float = 0.0
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Paper, implementation details: perception 10/10/5; end-to-end 15/0.2/1/1/0.5."""
+
+    perception: LossWeights = field(
+        default_factory=lambda: LossWeights(bev_semantic=10.0, agent_class=10.0, agent_box=5.0)
+    )
+    end_to_end: LossWeights = field(
+        default_factory=lambda: LossWeights(
+            trajectory=15.0, nll=0.2, bev_semantic=1.0, agent_class=1.0, agent_box=0.5
+        )
+    )
+    hungarian_class_cost: float = 10.0
+    hungarian_box_cost: float = 1.0
+
+
+@dataclass(frozen=True)
+class ArtemisConfig:
+    name: str = "paper"
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    refinement: RefinementConfig = field(default_factory=RefinementConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ArtemisConfig:
+        return _from_dict(cls, data)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> ArtemisConfig:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    def replace(self, **changes: Any) -> ArtemisConfig:
+        return replace(self, **changes)
+
+
+def _from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Recursively build a (frozen) dataclass, rejecting unknown keys with the dotted path."""
+    hints = get_type_hints(cls)
+    known = {f.name for f in fields(cls)}
+    unknown = set(data) - known
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown config field(s) {sorted(unknown)}")
+    values: dict[str, Any] = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if is_dataclass(hint) and isinstance(value, dict):
+            values[name] = _from_dict(hint, value)
+        elif isinstance(value, list):
+            values[name] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        else:
+            values[name] = value
+    return cls(**values)
+
+
+def paper_config() -> ArtemisConfig:
+    """The paper's model: ResNet-34 branches, 1024×256 camera, 256×256 LiDAR, d_model 256."""
+    return ArtemisConfig(name="paper")
+
+
+def demo_config() -> ArtemisConfig:
+    """Same code paths, small enough to train on 2 CPU cores (1/4 resolution, narrow nets)."""
+    small = BackboneConfig(blocks=(1, 1, 1, 1), channels=(16, 32, 64, 128), stem_channels=16)
+    features = FeatureConfig(
+        camera=CameraConfig(width=256, height=64),
+        lidar=LidarConfig(pixels_per_meter=1.0),
+        target=TargetConfig(bev_pixel_size=1.0, bev_height=32, bev_width=64),
+    )
+    return ArtemisConfig(
+        name="demo",
+        features=features,
+        perception=PerceptionConfig(
+            image_backbone=small,
+            lidar_backbone=small,
+            image_anchors=(2, 8),
+            lidar_anchors=(2, 2),
+            gpt_layers=1,
+            gpt_heads=2,
+            bev_features_channels=16,
+            d_model=64,
+            d_ffn=128,
+            num_heads=4,
+            decoder_layers=1,
+        ),
+        planner=PlannerConfig(d_model=64, num_heads=4, d_ffn=128, router_hidden=32),
+        refinement=RefinementConfig(semantic_channels=(8, 16, 32), gru_hidden=64),
+    )
+
+
+PRESETS = {"paper": paper_config, "demo": demo_config}
+
+
+def resolve_config(name_or_path: str) -> ArtemisConfig:
+    """``paper``, ``demo`` or a path to a saved JSON config."""
+    if name_or_path in PRESETS:
+        return PRESETS[name_or_path]()
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"config {name_or_path!r} is neither a preset ({', '.join(PRESETS)}) nor a file"
+        )
+    return ArtemisConfig.load(path)
