@@ -163,7 +163,7 @@ def demo_config() -> ArtemisConfig:
     small = BackboneConfig(blocks=(1, 1, 1, 1), channels=(16, 32, 64, 128), stem_channels=16)
     features = FeatureConfig(
         camera=CameraConfig(width=256, height=64),
-        lidar=LidarConfig(pixels_per_meter=1.0),
+        lidar=LidarConfig(pixels_per_meter=2.0),
         target=TargetConfig(bev_pixel_size=1.0, bev_height=32, bev_width=64),
     )
     return ArtemisConfig(
