@@ -7,9 +7,14 @@ import pickle
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
+from artemis.core.geometry import global_to_local_poses, local_to_global_poses, yaw_from_quaternion
 from artemis.world.navsim.logs import LogError, list_logs, load_log
 from artemis.world.navsim.maps import MapError, NuPlanMap, load_map
+from artemis.world.navsim.pcd import PCDError, write_pcd
+from artemis.world.navsim.scene import Scene, SceneFilter, SceneLoader, SensorError
+from PIL import Image
 from shapely.geometry import Point
 
 FOLLOW = "2021.01.01.00.00.00_veh-00_00000_00020"
@@ -102,3 +107,102 @@ def _official_tokens(navsim_micro: Path) -> list[str]:
         return [
             row["token"] for row in csv.DictReader(fh) if not row["token"].startswith("average")
         ]
+
+
+def test_scene_cutting_matches_official_tokens(navsim_micro: Path) -> None:
+    loader = SceneLoader(navsim_micro, "mini", SceneFilter(frame_interval=1))
+    assert len(loader) == 14 and sorted(loader.tokens) == sorted(_official_tokens(navsim_micro))
+    for log in (FOLLOW, BRAKE):
+        scenes = loader.scenes_in_log(log)
+        assert len(scenes) == 7
+        frames = load_log(navsim_micro / "navsim_logs" / "mini" / f"{log}.pkl")
+        assert [s.token for s in scenes] == [frames[k + 3]["token"] for k in range(7)]
+    assert (
+        len(SceneLoader(navsim_micro, "mini")) == 2
+    )  # non-overlapping: one 14-frame window per log
+    assert SceneLoader(navsim_micro, "mini", SceneFilter(4, 17, 1)).tokens == []  # too short
+    only = SceneLoader(navsim_micro, "mini", SceneFilter(frame_interval=1, log_names=[BRAKE]))
+    assert only.log_names == [BRAKE] and len(only) == 7
+    picked = loader.tokens[3:5]
+    assert (
+        SceneLoader(navsim_micro, "mini", SceneFilter(frame_interval=1, tokens=picked)).tokens
+        == picked
+    )
+
+
+def test_has_route_drops_windows(navsim_micro: Path, tmp_path: Path) -> None:
+    frames = pickle.loads((navsim_micro / "navsim_logs" / "mini" / f"{FOLLOW}.pkl").read_bytes())
+    frames[5]["roadblock_ids"] = []  # current frame of the window starting at 2
+    (tmp_path / "navsim_logs" / "x").mkdir(parents=True)
+    (tmp_path / "navsim_logs" / "x" / "log.pkl").write_bytes(pickle.dumps(frames))
+    assert len(SceneLoader(tmp_path, "x", SceneFilter(frame_interval=1))) == 6
+    assert len(SceneLoader(tmp_path, "x", SceneFilter(frame_interval=1, has_route=False))) == 7
+
+
+def test_scene_ego_agents_and_map(navsim_micro: Path) -> None:
+    loader = SceneLoader(navsim_micro, "mini", SceneFilter(frame_interval=1))
+    scene = loader.scenes_in_log(FOLLOW)[0]
+    assert scene.current_index == 3 and len(scene.frames) == 14
+    assert scene.ego_pose(3).tolist() == [664065.0, 3997002.0, 0.0]
+    future = scene.ego_future_trajectory(8)
+    np.testing.assert_allclose(future[:, 0], 5.0 * np.arange(1, 9), atol=1e-6)
+    np.testing.assert_allclose(future[:, 1:], 0.0, atol=1e-6)
+    history = scene.ego_history_poses()
+    np.testing.assert_allclose(history[:, 0], [-15.0, -10.0, -5.0, 0.0], atol=1e-6)
+    velocity, _, command = scene.ego_status()
+    assert velocity.tolist() == [10.0, 0.0] and command.tolist() == [0, 1, 0, 0]
+    agents = scene.agents()
+    assert agents.names == ["vehicle"] and agents.boxes[0, 0] == pytest.approx(25.0)
+    glob = scene.agents_global()
+    assert glob.boxes[0, :2] == pytest.approx([664090.0, 3997002.0])
+    assert scene.route_roadblock_ids == ["1000"] and scene.traffic_lights() == []
+    assert [lane.id for lane in scene.map_api.lanes()] == ["2000", "2001"]
+    with pytest.raises(ValueError, match="need 20 future frames"):
+        scene.ego_future_trajectory(10, step=2)
+    brake = loader.scenes_in_log(BRAKE)[-1].ego_future_trajectory(8)
+    assert np.all(np.diff(brake[:, 0]) >= -1e-9) and brake[-1, 0] - brake[-2, 0] < 0.5
+
+
+def test_rotated_pose_matches_pyquaternion() -> None:
+    from pyquaternion import Quaternion
+
+    rng = np.random.default_rng(1)
+    for q in rng.normal(size=(20, 4)):
+        assert yaw_from_quaternion(q) == pytest.approx(Quaternion(*q).yaw_pitch_roll[0], abs=1e-12)
+    pose = np.array([10.0, -3.0, 2.5])
+    pts = rng.normal(size=(5, 3))
+    np.testing.assert_allclose(
+        local_to_global_poses(global_to_local_poses(pts, pose), pose)[:, :2], pts[:, :2]
+    )
+
+
+def _scene_with_sensors(navsim_micro: Path, root: Path) -> Scene:
+    (root / "navsim_logs").mkdir(parents=True)
+    shutil.copytree(navsim_micro / "navsim_logs" / "mini", root / "navsim_logs" / "mini")
+    (root / "maps").symlink_to(navsim_micro / "maps")
+    scene = SceneLoader(root, "mini", SceneFilter(frame_interval=1)).scenes_in_log(FOLLOW)[0]
+    img = np.zeros((54, 96, 3), np.uint8)
+    img[:, :48, 0] = 200
+    for cam in ("CAM_F0", "CAM_L0"):
+        path = scene.camera_path(3, cam)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(img).save(path, quality=95)
+    write_pcd(scene.lidar_path(3), np.arange(12, dtype=np.float32).reshape(6, 2))
+    return scene
+
+
+def test_scene_sensors_and_sensor_errors(navsim_micro: Path, tmp_path: Path) -> None:
+    scene = _scene_with_sensors(navsim_micro, tmp_path)
+    image = scene.camera_image(3, "cam_f0")
+    assert image.shape == (54, 96, 3) and image.dtype == np.uint8 and image[0, 0, 0] > 150
+    assert scene.lidar_points().shape == (6, 2)
+    with pytest.raises(SensorError, match=r"CAM_R0/.*\.jpg: image not found"):
+        scene.camera_image(3, "CAM_R0")
+    path = scene.camera_path(3, "CAM_L0")
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(SensorError, match=rf"{path.name}: truncated"):
+        scene.camera_image(3, "CAM_L0")
+    with pytest.raises(ValueError, match="unknown camera"):
+        scene.camera_image(3, "CAM_X9")
+    with pytest.raises(PCDError, match="not found"):
+        scene.lidar_points(4)
