@@ -28,7 +28,13 @@ class BackboneConfig:
 
 @dataclass(frozen=True)
 class PerceptionConfig:
-    """Transfuser: image + LiDAR ResNets fused by a GPT after each of the 4 stages."""
+    """Transfuser: image + LiDAR ResNets fused by a GPT after each of the 4 stages.
+
+    ``gpt_init_std``: normal std of the fusion GPT's linear layers (navsim's
+    ``gpt_linear_layer_init_std``). ``pretrained_image_weights``: optional local ResNet
+    ``state_dict`` file for the image branch (the LiDAR branch starts from scratch, as in
+    Transfuser); ``None`` trains from scratch because weights cannot be downloaded here.
+    """
 
     image_backbone: BackboneConfig = field(default_factory=BackboneConfig)
     lidar_backbone: BackboneConfig = field(default_factory=BackboneConfig)
@@ -38,6 +44,7 @@ class PerceptionConfig:
     gpt_heads: int = 4
     gpt_block_exp: int = 4
     gpt_dropout: float = 0.1
+    gpt_init_std: float = 0.02
     bev_features_channels: int = 64
     bev_down_sample_factor: int = 4
     bev_upsample_factor: int = 2
@@ -93,7 +100,13 @@ class LossWeights:
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Paper, implementation details: perception 10/10/5; end-to-end 15/0.2/1/1/0.5."""
+    """Paper, implementation details: perception 10/10/5; end-to-end 15/0.2/1/1/0.5.
+
+    The Hungarian costs are navsim Transfuser's (10·BCE + 1·L1 on x, y).
+    ``initial_trajectory_l1`` (paper silent): extra L1 weight, inside L_traj, on the
+    autoregressive means before refinement; 0 because the paper names a single planning L1
+    and the NLL already supervises those means.
+    """
 
     perception: LossWeights = field(
         default_factory=lambda: LossWeights(bev_semantic=10.0, agent_class=10.0, agent_box=5.0)
@@ -105,6 +118,7 @@ class LossConfig:
     )
     hungarian_class_cost: float = 10.0
     hungarian_box_cost: float = 1.0
+    initial_trajectory_l1: float = 0.0
 
 
 @dataclass(frozen=True)
