@@ -8,12 +8,12 @@ PORT ?= 8000
 
 .PHONY: install demo serve test lint format clean
 
-$(STAMP): pyproject.toml setup.py
+$(STAMP): pyproject.toml setup.py clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	# torch first, pinned: the CPU build on local disk (an unpinned torch pulls a CUDA build)
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q -e '.[dev]' -e clients/python
 	touch $(STAMP)
 
 install: $(STAMP)

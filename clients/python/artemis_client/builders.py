@@ -1,0 +1,165 @@
+"""Build a ``/plan`` request from numpy arrays, PIL images, image files, LiDAR arrays or ``.pcd``
+files, or straight from a NAVSIM-format scene token on disk."""
+
+from __future__ import annotations
+
+import base64
+import io
+import pickle
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from artemis_client.models import DrivingCommand, EgoIn, LidarIn, OptionsIn, PlanRequest
+
+CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
+COMMANDS: tuple[DrivingCommand, ...] = ("left", "straight", "right", "unknown")
+_PCD_TYPES = {
+    ("F", 4): "<f4",
+    ("F", 8): "<f8",
+    ("U", 1): "u1",
+    ("U", 2): "<u2",
+    ("U", 4): "<u4",
+    ("I", 1): "i1",
+    ("I", 2): "<i2",
+    ("I", 4): "<i4",
+}
+
+
+def encode_image(image: Any, fmt: str = "JPEG", quality: int = 95) -> str:
+    """Base64 of an image given as encoded bytes, a file path, a PIL image or an HxWx3 uint8 array."""
+    if isinstance(image, bytes | bytearray):
+        return base64.b64encode(bytes(image)).decode("ascii")
+    if isinstance(image, str | Path):
+        return base64.b64encode(Path(image).read_bytes()).decode("ascii")
+    try:
+        from PIL import Image
+    except ImportError as exc:  # pragma: no cover - depends on the extra
+        raise ImportError("encoding arrays/PIL images needs pillow: pip install pillow") from exc
+    if isinstance(image, np.ndarray):
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"camera arrays must be HxWx3 uint8, got {image.shape} {image.dtype}")
+        image = Image.fromarray(image)
+    buffer = io.BytesIO()
+    image.convert("RGB").save(buffer, format=fmt, quality=quality)
+    return base64.b64encode(buffer.getvalue()).decode("ascii")
+
+
+def read_pcd(path: str | Path) -> np.ndarray:
+    """Points [N, C] float32 from a binary ``.pcd`` (nuPlan's MergedPointCloud layout)."""
+    data = Path(path).read_bytes()
+    header: dict[str, list[str]] = {}
+    offset = 0
+    while True:
+        end = data.find(b"\n", offset)
+        if end < 0:
+            raise ValueError(f"{path}: truncated pcd header")
+        line = data[offset:end].decode("ascii", "replace").strip()
+        offset = end + 1
+        if not line or line.startswith("#"):
+            continue
+        key, *values = line.split()
+        header[key.upper()] = values
+        if key.upper() == "DATA":
+            break
+    if header.get("DATA") != ["binary"]:
+        raise ValueError(f"{path}: only binary pcd is supported, got DATA {header.get('DATA')}")
+    names, sizes, types = header["FIELDS"], header["SIZE"], header["TYPE"]
+    dtype = np.dtype([(n, _PCD_TYPES[(t, int(s))]) for n, s, t in zip(names, sizes, types)])
+    count = int(header["POINTS"][0])
+    if len(data) - offset < count * dtype.itemsize:
+        raise ValueError(f"{path}: truncated pcd: {count} points announced")
+    records = np.frombuffer(data, dtype=dtype, count=count, offset=offset)
+    return np.stack([records[n].astype(np.float32) for n in names], axis=1)
+
+
+def encode_lidar(points: np.ndarray | str | Path) -> LidarIn:
+    """LiDAR as [N, C] (x y z first, ego frame) or a ``.pcd`` path → the request's lidar field."""
+    array = read_pcd(points) if isinstance(points, str | Path) else np.asarray(points)
+    if array.ndim != 2 or array.shape[1] < 3:
+        raise ValueError(f"LiDAR points must be [N, C>=3], got shape {array.shape}")
+    array = np.ascontiguousarray(array, dtype="<f4")
+    return LidarIn(
+        points=base64.b64encode(array.tobytes()).decode("ascii"), num_fields=int(array.shape[1])
+    )
+
+
+class PlanRequestBuilder:
+    """Fluent builder: ``PlanRequestBuilder().ego(...).camera(...).lidar(...).build()``."""
+
+    def __init__(self) -> None:
+        self._ego: EgoIn | None = None
+        self._cameras: dict[str, str] = {}
+        self._lidar: LidarIn | None = None
+        self._options = OptionsIn()
+
+    def ego(self, velocity: Any, acceleration: Any, command: str | int | Any) -> PlanRequestBuilder:
+        self._ego = EgoIn(
+            velocity=tuple(map(float, velocity)),
+            acceleration=tuple(map(float, acceleration)),
+            driving_command=command_name(command),
+        )
+        return self
+
+    def camera(self, name: str, image: Any) -> PlanRequestBuilder:
+        self._cameras[name] = encode_image(image)
+        return self
+
+    def cameras(self, images: Mapping[str, Any]) -> PlanRequestBuilder:
+        for name, image in images.items():
+            self.camera(name, image)
+        return self
+
+    def lidar(self, points: np.ndarray | str | Path) -> PlanRequestBuilder:
+        self._lidar = encode_lidar(points)
+        return self
+
+    def options(
+        self, *, proposals: bool = False, samples: int = 0, seed: int | None = None
+    ) -> PlanRequestBuilder:
+        self._options = OptionsIn(proposals=proposals, samples=samples, seed=seed)
+        return self
+
+    def build(self) -> PlanRequest:
+        missing = [n for n, v in (("ego", self._ego), ("lidar", self._lidar)) if v is None]
+        missing += [f"camera {c}" for c in CAMERAS if c not in self._cameras]
+        if missing:
+            raise ValueError(f"plan request is missing: {', '.join(missing)}")
+        return PlanRequest(
+            ego=self._ego, cameras=self._cameras, lidar=self._lidar, options=self._options
+        )
+
+
+def command_name(command: str | int | Any) -> DrivingCommand:
+    """A driving command from its name, its index, or a 4-d one-hot (left, straight, right, unknown)."""
+    if isinstance(command, str):
+        if command not in COMMANDS:
+            raise ValueError(f"unknown driving command {command!r}; expected one of {COMMANDS}")
+        return command  # type: ignore[return-value]
+    array = np.asarray(command)
+    index = int(array) if array.ndim == 0 else int(np.argmax(array))
+    return COMMANDS[index]
+
+
+def request_from_scene(data_root: str | Path, split: str, token: str) -> PlanRequestBuilder:
+    """A builder filled from the frame ``token`` of a NAVSIM-format split on disk."""
+    root = Path(data_root)
+    logs = sorted((root / "navsim_logs" / split).glob("*.pkl"))
+    if not logs:
+        raise FileNotFoundError(f"no logs in {root / 'navsim_logs' / split}")
+    for log in logs:
+        with log.open("rb") as handle:
+            frames: list[dict[str, Any]] = pickle.load(handle)
+        frame = next((f for f in frames if f.get("token") == token), None)
+        if frame is not None:
+            break
+    else:
+        raise KeyError(f"token {token} not found in split {split!r} under {root}")
+    blobs = root / "sensor_blobs" / split
+    velocity, acceleration = frame["ego_dynamic_state"][:2], frame["ego_dynamic_state"][2:4]
+    builder = PlanRequestBuilder().ego(velocity, acceleration, frame["driving_command"])
+    for name in CAMERAS:
+        builder.camera(name, blobs / frame["cams"][name.upper()]["data_path"])
+    return builder.lidar(blobs / frame["lidar_path"])

@@ -1,0 +1,162 @@
+"""``ArtemisClient`` (sync) and ``AsyncArtemisClient`` over one shared core."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Any
+
+import httpx
+
+from artemis_client._core import ClientSettings, RetryPolicy, check_response, transport_error
+from artemis_client.builders import PlanRequestBuilder
+from artemis_client.errors import ArtemisError, TimeoutError
+from artemis_client.models import ExpertsResponse, HealthResponse, PlanRequest, PlanResponse
+
+PlanInput = PlanRequest | PlanRequestBuilder | dict[str, Any]
+
+
+def _plan_body(request: PlanInput) -> dict[str, Any]:
+    if isinstance(request, PlanRequestBuilder):
+        request = request.build()
+    if isinstance(request, PlanRequest):
+        return request.model_dump(mode="json")
+    return dict(request)
+
+
+class _Base:
+    def __init__(
+        self,
+        base_url: str,
+        *,
+        api_key: str | None = None,
+        connect_timeout_s: float = 5.0,
+        timeout_s: float = 60.0,
+        retry: RetryPolicy | None = None,
+    ) -> None:
+        self.settings = ClientSettings(
+            base_url=base_url.rstrip("/"),
+            api_key=api_key,
+            connect_timeout_s=connect_timeout_s,
+            timeout_s=timeout_s,
+            retry=retry or RetryPolicy(),
+        )
+
+
+class ArtemisClient(_Base):
+    """Blocking client. Use as a context manager or call ``close()``."""
+
+    def __init__(self, base_url: str, **kwargs: Any) -> None:
+        super().__init__(base_url, **kwargs)
+        s = self.settings
+        self._http = httpx.Client(base_url=s.base_url, timeout=s.timeout(), headers=s.headers())
+
+    def __enter__(self) -> ArtemisClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _request(self, method: str, path: str, **kwargs: Any) -> Any:
+        attempt = 0
+        while True:
+            try:
+                return check_response(self._http.request(method, path, **kwargs))
+            except httpx.HTTPError as exc:
+                error: ArtemisError = transport_error(exc)
+            except ArtemisError as exc:
+                error = exc
+            if not self.settings.retry.should_retry(attempt, error):
+                raise error
+            time.sleep(self.settings.retry.delay(attempt, error))
+            attempt += 1
+
+    def plan(self, request: PlanInput) -> PlanResponse:
+        return PlanResponse.model_validate(self._request("POST", "/plan", json=_plan_body(request)))
+
+    def experts(self) -> ExpertsResponse:
+        return ExpertsResponse.model_validate(self._request("GET", "/experts"))
+
+    def model(self) -> dict[str, Any]:
+        return self._request("GET", "/model")
+
+    def health(self) -> HealthResponse:
+        return HealthResponse.model_validate(self._request("GET", "/healthz"))
+
+    def ready(self, wait: float = 0.0, poll_s: float = 0.2) -> bool:
+        """Whether ``/readyz`` answers 200; with ``wait`` > 0, poll until ready or raise."""
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                check_response(self._http.get("/readyz"))
+                return True
+            except (ArtemisError, httpx.HTTPError):
+                if time.monotonic() >= deadline:
+                    if wait > 0:
+                        raise TimeoutError(f"service not ready after {wait:.1f} s") from None
+                    return False
+            time.sleep(poll_s)
+
+
+class AsyncArtemisClient(_Base):
+    """Asyncio client with the same methods as ``ArtemisClient``, awaited."""
+
+    def __init__(self, base_url: str, **kwargs: Any) -> None:
+        super().__init__(base_url, **kwargs)
+        s = self.settings
+        self._http = httpx.AsyncClient(
+            base_url=s.base_url, timeout=s.timeout(), headers=s.headers()
+        )
+
+    async def __aenter__(self) -> AsyncArtemisClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        await self._http.aclose()
+
+    async def _request(self, method: str, path: str, **kwargs: Any) -> Any:
+        attempt = 0
+        while True:
+            try:
+                return check_response(await self._http.request(method, path, **kwargs))
+            except httpx.HTTPError as exc:
+                error: ArtemisError = transport_error(exc)
+            except ArtemisError as exc:
+                error = exc
+            if not self.settings.retry.should_retry(attempt, error):
+                raise error
+            await asyncio.sleep(self.settings.retry.delay(attempt, error))
+            attempt += 1
+
+    async def plan(self, request: PlanInput) -> PlanResponse:
+        body = await self._request("POST", "/plan", json=_plan_body(request))
+        return PlanResponse.model_validate(body)
+
+    async def experts(self) -> ExpertsResponse:
+        return ExpertsResponse.model_validate(await self._request("GET", "/experts"))
+
+    async def model(self) -> dict[str, Any]:
+        return await self._request("GET", "/model")
+
+    async def health(self) -> HealthResponse:
+        return HealthResponse.model_validate(await self._request("GET", "/healthz"))
+
+    async def ready(self, wait: float = 0.0, poll_s: float = 0.2) -> bool:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + wait
+        while True:
+            try:
+                check_response(await self._http.get("/readyz"))
+                return True
+            except (ArtemisError, httpx.HTTPError):
+                if loop.time() >= deadline:
+                    if wait > 0:
+                        raise TimeoutError(f"service not ready after {wait:.1f} s") from None
+                    return False
+            await asyncio.sleep(poll_s)

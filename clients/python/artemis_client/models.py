@@ -1,0 +1,118 @@
+"""Typed mirrors of the service's request/response schema.
+
+They are kept in step with the server by ``tests/clients/test_schema_sync.py``, which compares
+every model here with the component of the same name in the server's OpenAPI document.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+DrivingCommand = Literal["left", "straight", "right", "unknown"]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+
+
+class EgoIn(_Model):
+    velocity: tuple[float, float]
+    acceleration: tuple[float, float]
+    driving_command: DrivingCommand
+
+
+class LidarIn(_Model):
+    points: str
+    num_fields: int
+
+
+class OptionsIn(_Model):
+    proposals: bool = False
+    samples: int = 0
+    seed: int | None = None
+
+
+class PlanRequest(_Model):
+    ego: EgoIn
+    cameras: dict[str, str]
+    lidar: LidarIn
+    options: OptionsIn = Field(default_factory=OptionsIn)
+
+
+class Pose(_Model):
+    t: float
+    x: float
+    y: float
+    heading: float
+
+
+class RoutingStep(_Model):
+    step: int
+    t: float
+    weights: list[float]
+    top_k: list[int]
+    experts: list[str]
+
+
+class Proposal(_Model):
+    expert: str
+    index: int
+    trajectory: list[Pose]
+
+
+class ModelInfo(_Model):
+    name: str
+    version: str
+    digest: str
+
+
+def poses_to_array(poses: list[Pose]) -> np.ndarray:
+    """Poses as a float64 array [T, 3] of (x, y, heading)."""
+    return np.array([[p.x, p.y, p.heading] for p in poses], dtype=np.float64).reshape(-1, 3)
+
+
+class PlanResponse(_Model):
+    request_id: str
+    trajectory: list[Pose]
+    initial_trajectory: list[Pose]
+    uncertainty: list[Pose]
+    routing: list[RoutingStep]
+    proposals: list[Proposal] | None = None
+    samples: list[list[Pose]] | None = None
+    driving_command: DrivingCommand
+    timing_ms: dict[str, float]
+    model: ModelInfo
+
+    def trajectory_array(self) -> np.ndarray:
+        return poses_to_array(self.trajectory)
+
+    def router_weights(self) -> np.ndarray:
+        """[steps, experts] router weights."""
+        return np.array([s.weights for s in self.routing], dtype=np.float64)
+
+
+class ErrorDetail(_Model):
+    code: str
+    message: str
+    request_id: str | None = None
+
+
+class ErrorResponse(_Model):
+    error: ErrorDetail
+
+
+class HealthResponse(_Model):
+    status: str
+
+
+class ExpertsResponse(_Model):
+    """Expert layout and routing diagnostics since the service started (fields as served)."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+def as_dict(model: BaseModel) -> dict[str, Any]:
+    return model.model_dump(mode="json", exclude_none=True)
