@@ -1,0 +1,106 @@
+"""Payload decoding: base64 JPEG/PNG cameras and base64 little-endian float32 LiDAR.
+
+Every failure is an ``ApiError`` (422) whose message starts with the offending field, so a
+client sees exactly what to fix. Decoding is bounded: image dimensions are checked from the
+header before pixels are decoded, point counts before the array is built.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import io
+import warnings
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from artemis.service.errors import ApiError
+from PIL import Image, UnidentifiedImageError
+
+IMAGE_FORMATS = ("JPEG", "PNG")
+FLOAT_BYTES = 4
+
+
+def invalid(code: str, field: str, message: str) -> ApiError:
+    return ApiError(422, code, f"{field}: {message}")
+
+
+def decode_base64(text: str, field: str) -> bytes:
+    """Strict standard base64 (whitespace-free); an empty string is an error."""
+    if not text:
+        raise invalid("invalid_base64", field, "is empty")
+    try:
+        return base64.b64decode(text, validate=True)
+    except (binascii.Error, ValueError) as exc:
+        raise invalid("invalid_base64", field, f"is not valid base64 ({exc})") from None
+
+
+def decode_image(text: str, field: str, max_pixels: int) -> np.ndarray:
+    """A base64 JPEG or PNG → RGB uint8 array [H, W, 3]."""
+    data = decode_base64(text, field)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            image = Image.open(io.BytesIO(data))
+            if image.format not in IMAGE_FORMATS:
+                raise invalid(
+                    "invalid_image", field, f"is {image.format}, expected one of {IMAGE_FORMATS}"
+                )
+            width, height = image.size
+            if width * height > max_pixels:
+                raise invalid(
+                    "invalid_image",
+                    field,
+                    f"is {width}×{height} pixels, more than the limit of {max_pixels}",
+                )
+            rgb = image.convert("RGB")
+            rgb.load()
+    except ApiError:
+        raise
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombWarning) as exc:
+        raise invalid("invalid_image", field, f"is not a decodable JPEG/PNG ({exc})") from None
+    return np.asarray(rgb, dtype=np.uint8)
+
+
+def decode_cameras(
+    cameras: Mapping[str, str], expected: Sequence[str], max_pixels: int
+) -> dict[str, np.ndarray]:
+    """Every expected camera decoded; missing or unknown names are errors."""
+    missing = [name for name in expected if name not in cameras]
+    if missing:
+        raise invalid("missing_camera", "cameras", f"missing {missing}; expected {list(expected)}")
+    unknown = sorted(set(cameras) - set(expected))
+    if unknown:
+        raise invalid("unknown_camera", "cameras", f"unknown {unknown}; expected {list(expected)}")
+    return {name: decode_image(cameras[name], f"cameras.{name}", max_pixels) for name in expected}
+
+
+def decode_lidar(text: str, num_fields: int, max_points: int) -> np.ndarray:
+    """Base64 little-endian float32 row-major N×C → float32 array [N, C], all finite."""
+    field = "lidar.points"
+    row_bytes = num_fields * FLOAT_BYTES
+    max_encoded = 4 * -(-(max_points * row_bytes) // 3)
+    if len(text) > max_encoded:
+        raise invalid("too_many_points", field, f"holds more than the limit of {max_points} points")
+    data = decode_base64(text, field)
+    if len(data) % row_bytes:
+        raise invalid(
+            "invalid_lidar",
+            field,
+            f"has {len(data)} bytes, not a multiple of num_fields×4 = {row_bytes}",
+        )
+    count = len(data) // row_bytes
+    if count > max_points:
+        raise invalid(
+            "too_many_points", field, f"holds {count} points, more than the limit of {max_points}"
+        )
+    points = np.frombuffer(data, dtype="<f4").reshape(count, num_fields).astype(np.float32)
+    bad = int(np.count_nonzero(~np.isfinite(points)))
+    if bad:
+        raise invalid("invalid_lidar", field, f"contains {bad} non-finite value(s)")
+    return points
+
+
+def encode_lidar(points: np.ndarray) -> str:
+    """The inverse of ``decode_lidar``'s payload: float32 [N, C] → base64 text."""
+    return base64.b64encode(np.ascontiguousarray(points, dtype="<f4").tobytes()).decode("ascii")
