@@ -15,6 +15,7 @@ from artemis.core.config import CameraConfig, FeatureConfig, LidarConfig, Target
 
 Dispatch = Literal["batch-reallocation", "dense", "per-sample"]
 RoutingMode = Literal["learned", "forced", "command"]
+WaypointFeedback = Literal["embed", "none"]
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,18 @@ class PerceptionConfig:
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """Autoregressive MoE planner (paper §III-B)."""
+    """Autoregressive MoE planner (paper §III-B).
+
+    Choices where the paper is silent (each documented where it is used):
+    ``expert_layers`` pre-norm decoder layers per expert (self-attention over C_t, then
+    cross-attention to F_bev, then FFN); 8 in the paper preset, because with d_model 256 an
+    expert is then ≈8.4M parameters, which reproduces the authors' ≈110M total / ≈85M active;
+    ``normalize_topk`` renormalises the top-k gates so
+    the paper's batch-reallocation equation and the DeepSeekMoE sum coincide;
+    ``waypoint_feedback`` says how a (sampled) waypoint feeds the next step;
+    ``command_experts`` maps the driving command (left, straight, right, unknown) to the
+    private expert used by command routing; ``forced_expert`` is the expert of forced routing.
+    """
 
     d_model: int = 256
     num_heads: int = 8
@@ -71,22 +83,41 @@ class PlannerConfig:
     num_shared_experts: int = 1
     top_k: int = 2
     router_hidden: int = 64
-    expert_layers: int = 2
+    expert_layers: int = 8
     dispatch: Dispatch = "batch-reallocation"
     routing: RoutingMode = "learned"
     autoregressive: bool = True
     use_moe: bool = True
     min_sigma: float = 1e-3
+    normalize_topk: bool = True
+    waypoint_feedback: WaypointFeedback = "embed"
+    waypoint_scale: tuple[float, float, float] = (32.0, 32.0, 1.0)
+    command_experts: tuple[int, int, int, int] = (0, 1, 2, 3)
+    forced_expert: int = 0
+    head_hidden: int = 256
 
 
 @dataclass(frozen=True)
 class RefinementConfig:
-    """Semantic-kinematic refinement followed by cascaded cross-attention (paper §III-C)."""
+    """Semantic-kinematic refinement followed by cascaded cross-attention (paper §III-C).
+
+    ``semantic_pool`` is the grid the semantic conv features are pooled to before the fusion
+    network; ``kinematic_iterations`` unrolled gradient steps (step size ``kinematic_step``,
+    normalised by the energy's curvature bound) minimise the fidelity + smoothness + heading
+    smoothness + non-holonomic energy whose weights start at ``initial_constraint_weight``.
+    """
 
     enabled: bool = True
     semantic_channels: tuple[int, ...] = (32, 64, 128)
+    semantic_pool: tuple[int, int] = (4, 4)
     gru_hidden: int = 256
     cross_attention_layers: int = 2
+    num_heads: int = 8
+    d_ffn: int = 1024
+    dropout: float = 0.0
+    kinematic_iterations: int = 3
+    kinematic_step: float = 0.5
+    initial_constraint_weight: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -196,8 +227,17 @@ def demo_config() -> ArtemisConfig:
             num_heads=4,
             decoder_layers=1,
         ),
-        planner=PlannerConfig(d_model=64, num_heads=4, d_ffn=128, router_hidden=32),
-        refinement=RefinementConfig(semantic_channels=(8, 16, 32), gru_hidden=64),
+        planner=PlannerConfig(
+            d_model=64,
+            num_heads=4,
+            d_ffn=128,
+            router_hidden=32,
+            head_hidden=64,
+            expert_layers=2,
+        ),
+        refinement=RefinementConfig(
+            semantic_channels=(8, 16, 32), gru_hidden=64, num_heads=4, d_ffn=128
+        ),
     )
 
 
