@@ -1,0 +1,128 @@
+"""Write a bundle's ``manifest.json`` from its ONNX graphs (schema in :mod:`artemis.core.manifest`)."""
+
+from __future__ import annotations
+
+import datetime as dt
+import subprocess
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import onnx
+from artemis.core.manifest import (
+    GRAPH_NAMES,
+    MANIFEST_FILE,
+    BundleError,
+    ExpertLayout,
+    Graphs,
+    GraphSpec,
+    Manifest,
+    PrecisionSpec,
+    Provenance,
+    TensorSpec,
+    TrajectorySampling,
+    sha256_file,
+)
+from artemis.model.config import ArtemisConfig
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _tensor_spec(value: onnx.ValueInfoProto) -> TensorSpec:
+    tensor = value.type.tensor_type
+    shape = tuple(
+        dim.dim_value if dim.HasField("dim_value") else (dim.dim_param or "?")
+        for dim in tensor.shape.dim
+    )
+    dtype = onnx.helper.tensor_dtype_to_np_dtype(tensor.elem_type).name
+    return TensorSpec(name=value.name, shape=shape, dtype=dtype)
+
+
+def graph_spec(path: Path) -> GraphSpec:
+    """File name, sha256 and I/O signature of one ONNX graph (weights are not loaded)."""
+    model = onnx.load(str(path), load_external_data=False)
+    return GraphSpec(
+        file=path.name,
+        sha256=sha256_file(path),
+        inputs=tuple(_tensor_spec(v) for v in model.graph.input),
+        outputs=tuple(_tensor_spec(v) for v in model.graph.output),
+    )
+
+
+def git_commit(root: Path = REPO_ROOT) -> str | None:
+    """The checked-out commit (with ``-dirty`` when the tree has changes), or None outside git."""
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return f"{commit}-dirty" if dirty else commit
+
+
+def expert_layout(config: ArtemisConfig, command_to_expert: Mapping[str, int]) -> ExpertLayout:
+    planner = config.planner
+    return ExpertLayout(
+        names=tuple(f"expert_{i}" for i in range(planner.num_private_experts)),
+        num_private=planner.num_private_experts,
+        num_shared=planner.num_shared_experts,
+        top_k=planner.top_k,
+        command_to_expert=dict(command_to_expert),
+    )
+
+
+def write_manifest(
+    bundle_dir: Path,
+    config: ArtemisConfig,
+    *,
+    name: str,
+    version: str,
+    command_to_expert: Mapping[str, int],
+    precision: PrecisionSpec,
+    provenance: Provenance,
+    scores: dict[str, float] | None = None,
+) -> Manifest:
+    """Describe the graphs already in ``bundle_dir`` and write ``manifest.json`` beside them."""
+    specs: dict[str, GraphSpec] = {}
+    for graph in GRAPH_NAMES:
+        path = bundle_dir / f"{graph}.onnx"
+        if not path.is_file():
+            raise BundleError(f"cannot write the manifest: {path} was not exported")
+        specs[graph] = graph_spec(path)
+    trajectory = config.features.trajectory
+    manifest = Manifest(
+        name=name,
+        version=version,
+        created=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        model_config=config.to_dict(),
+        preprocessing=config.features.to_dict(),
+        trajectory=TrajectorySampling(
+            num_poses=trajectory.num_poses, interval_s=trajectory.interval_s
+        ),
+        experts=expert_layout(config, command_to_expert),
+        graphs=Graphs(**specs),
+        precision=precision,
+        provenance=provenance,
+        scores=scores,
+    )
+    (bundle_dir / MANIFEST_FILE).write_text(manifest.to_json())
+    return manifest
+
+
+def checkpoint_provenance(checkpoint: Mapping[str, Any], path: Path) -> Provenance:
+    """Data and seed as the training run recorded them in the checkpoint (None when absent)."""
+    seed = checkpoint.get("seed")
+    data = checkpoint.get("data")
+    return Provenance(
+        data=None if data is None else str(data),
+        seed=None if seed is None else int(seed),
+        commit=git_commit(),
+        checkpoint=path.name,
+    )

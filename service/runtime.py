@@ -1,0 +1,325 @@
+"""The numpy + onnxruntime planner: one bundle, perception once, 8 decoder steps, refinement.
+
+This is the reference inference pipeline the service runs and the export parity tests check
+against the PyTorch model. It imports numpy, onnxruntime and :mod:`artemis.core` only.
+
+One :meth:`PlannerRuntime.plan` call stacks every decoder run it needs along the batch axis,
+run-major (row ``r * B + b`` is run ``r`` of sample ``b``): run 0 is the routed plan (the
+bundle's routing mode: learned, forced or by command), runs ``1..E`` force each private expert
+when ``proposals`` is asked, and the last ``samples`` runs are routed like run 0 but draw the
+waypoint from the Gaussian head with noise from ``np.random.default_rng(seed)`` (see
+:func:`sample_noise`). So each of the 8 steps is a single ``decoder_step`` call, and the
+refinement is a single call over all runs: proposals and samples are refined trajectories,
+exactly as the PyTorch model refines them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+from artemis.core.config import DRIVING_COMMANDS, STATUS_DIM, FeatureConfig
+from artemis.core.manifest import (
+    DECODER_OUTPUTS,
+    GRAPH_IO,
+    PERCEPTION_OUTPUTS,
+    BundleError,
+    GraphSpec,
+    Manifest,
+    bundle_digest,
+    load_bundle_manifest,
+)
+
+POSE_DIM = 3  # x, y, heading
+NUM_COMMANDS = len(DRIVING_COMMANDS)
+
+
+@dataclass
+class PlanResult:
+    """One plan per sample (all numpy): trajectories [B,T,3] in the current ego frame."""
+
+    trajectory: np.ndarray
+    initial_trajectory: np.ndarray
+    sigma: np.ndarray
+    router_weights: np.ndarray
+    topk_indices: np.ndarray
+    proposals: np.ndarray | None = None
+    samples: np.ndarray | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+def sample_noise(rng: np.random.Generator, samples: int, num_steps: int, batch: int) -> np.ndarray:
+    """Standard normal noise [num_steps, samples, batch, 3] (float32) for the sampled runs."""
+    return rng.standard_normal((num_steps, samples, batch, POSE_DIM)).astype(np.float32)
+
+
+def command_indices(status: np.ndarray) -> np.ndarray:
+    """Driving-command index per sample from the status one-hot (first 4 entries)."""
+    return np.argmax(status[:, :NUM_COMMANDS], axis=-1).astype(np.int64)
+
+
+def one_hot(indices: np.ndarray, depth: int) -> np.ndarray:
+    return (np.asarray(indices)[:, None] == np.arange(depth)[None, :]).astype(np.float32)
+
+
+def session_options(intra_op_threads: int | None, inter_op_threads: int) -> ort.SessionOptions:
+    """Sequential execution; ``intra_op_threads=None`` keeps onnxruntime's default (0 = auto)."""
+    options = ort.SessionOptions()
+    if intra_op_threads is not None:
+        if intra_op_threads < 1:
+            raise ValueError(f"intra_op_threads must be >= 1 or None, got {intra_op_threads}")
+        options.intra_op_num_threads = intra_op_threads
+    if inter_op_threads < 1:
+        raise ValueError(f"inter_op_threads must be >= 1, got {inter_op_threads}")
+    options.inter_op_num_threads = inter_op_threads
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return options
+
+
+def _check_session(name: str, session: ort.InferenceSession, spec: GraphSpec) -> None:
+    """The graph file, the manifest and this runtime must agree on every input/output name."""
+    expected_in, expected_out = GRAPH_IO[name]
+    actual_in = tuple(i.name for i in session.get_inputs())
+    actual_out = tuple(o.name for o in session.get_outputs())
+    declared_in = tuple(s.name for s in spec.inputs)
+    declared_out = tuple(s.name for s in spec.outputs)
+    if actual_in != declared_in or actual_out != declared_out:
+        raise BundleError(
+            f"{spec.file}: graph I/O {actual_in} -> {actual_out} differs from the manifest's "
+            f"{declared_in} -> {declared_out}"
+        )
+    if set(actual_in) != set(expected_in) or set(actual_out) != set(expected_out):
+        raise BundleError(
+            f"{spec.file}: graph I/O {actual_in} -> {actual_out} is not the {name} graph this "
+            f"runtime drives ({expected_in} -> {expected_out})"
+        )
+
+
+def _static_dim(spec: GraphSpec, tensor: str, axis: int) -> int:
+    dim = spec.input(tensor).shape[axis]
+    if not isinstance(dim, int):
+        raise BundleError(f"{spec.file}: input {tensor} axis {axis} must be static, got {dim!r}")
+    return dim
+
+
+class PlannerRuntime:
+    """Loads a bundle into onnxruntime (CPU) and plans: see the module docstring."""
+
+    def __init__(
+        self,
+        bundle_dir: str | Path,
+        intra_op_threads: int | None = None,
+        inter_op_threads: int = 1,
+        *,
+        verify: bool = True,
+        providers: tuple[str, ...] = ("CPUExecutionProvider",),
+    ) -> None:
+        self.bundle_dir = Path(bundle_dir)
+        self.manifest: Manifest = load_bundle_manifest(self.bundle_dir, verify=verify)
+        self.digest = bundle_digest(self.bundle_dir)
+        self.feature_config = FeatureConfig.from_dict(self.manifest.preprocessing)
+        options = session_options(intra_op_threads, inter_op_threads)
+        self.sessions: dict[str, ort.InferenceSession] = {}
+        for name, spec in self.manifest.graphs.items():
+            try:
+                session = ort.InferenceSession(
+                    str(self.bundle_dir / spec.file), options, providers=list(providers)
+                )
+            except Exception as exc:
+                raise BundleError(f"onnxruntime cannot load {spec.file}: {exc}") from exc
+            _check_session(name, session, spec)
+            self.sessions[name] = session
+        planner: Mapping[str, Any] = self.manifest.config.get("planner", {})
+        experts = self.manifest.experts
+        self.num_experts = experts.num_private
+        self.top_k = experts.top_k
+        self.num_steps = self.manifest.trajectory.num_poses
+        self.routing = str(planner.get("routing", "learned"))
+        self.forced_expert = int(planner.get("forced_expert", 0))
+        self.command_to_expert = np.array(
+            [experts.command_to_expert.get(c, 0) for c in DRIVING_COMMANDS], dtype=np.int64
+        )
+        perception = self.manifest.graphs.perception
+        self.camera_shape = tuple(_static_dim(perception, "camera", a) for a in (1, 2, 3))
+        self.lidar_shape = tuple(_static_dim(perception, "lidar", a) for a in (1, 2, 3))
+
+    # ------------------------------------------------------------------ inputs
+    def _validated(self, camera: Any, lidar: Any, status: Any) -> tuple[np.ndarray, ...]:
+        arrays = []
+        for name, value, shape in (
+            ("camera", camera, self.camera_shape),
+            ("lidar", lidar, self.lidar_shape),
+            ("status", status, (STATUS_DIM,)),
+        ):
+            array = np.asarray(value)
+            if not np.issubdtype(array.dtype, np.floating):
+                raise ValueError(f"{name} must be a float array, got dtype {array.dtype}")
+            if array.ndim != 1 + len(shape) or tuple(array.shape[1:]) != shape:
+                raise ValueError(
+                    f"{name} must have shape [B, {', '.join(map(str, shape))}], "
+                    f"got {list(array.shape)}"
+                )
+            if not np.isfinite(array).all():
+                raise ValueError(f"{name} contains non-finite values")
+            arrays.append(np.ascontiguousarray(array, dtype=np.float32))
+        batches = {a.shape[0] for a in arrays}
+        if len(batches) != 1:
+            raise ValueError(
+                f"camera, lidar and status batch sizes differ: {[a.shape[0] for a in arrays]}"
+            )
+        if arrays[0].shape[0] < 1:
+            raise ValueError("batch is empty")
+        return tuple(arrays)
+
+    def route_mask(self, status: np.ndarray, command: np.ndarray | None = None) -> np.ndarray:
+        """The routed run's mask [B,E]: ``command`` (indices into DRIVING_COMMANDS) forces
+        command routing; otherwise the bundle's routing mode (learned / forced / command)."""
+        batch = status.shape[0]
+        if command is not None:
+            command = np.asarray(command)
+            if command.shape != (batch,) or not np.issubdtype(command.dtype, np.integer):
+                raise ValueError(f"command must be {batch} integer indices, got {command!r}")
+            if ((command < 0) | (command >= NUM_COMMANDS)).any():
+                raise ValueError(f"command indices must be in 0..{NUM_COMMANDS - 1}")
+            return one_hot(self.command_to_expert[command], self.num_experts)
+        if self.routing == "forced":
+            return one_hot(np.full(batch, self.forced_expert), self.num_experts)
+        if self.routing == "command":
+            return one_hot(self.command_to_expert[command_indices(status)], self.num_experts)
+        return np.ones((batch, self.num_experts), dtype=np.float32)
+
+    # ------------------------------------------------------------------ stages
+    def perceive(self, camera: np.ndarray, lidar: np.ndarray, status: np.ndarray) -> dict:
+        outputs = self.sessions["perception"].run(
+            None, {"camera": camera, "lidar": lidar, "status": status}
+        )
+        return dict(zip(PERCEPTION_OUTPUTS, outputs, strict=True))
+
+    def decode(
+        self,
+        perception: Mapping[str, np.ndarray],
+        route_mask: np.ndarray,
+        noise: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        """The T autoregressive steps for R·B stacked runs; ``noise`` [T, R·B, 3].
+
+        Returns per-step values stacked on axis 1 and ``planning_query`` [R·B, D], the last
+        step's Q_{t+1}: the ego planning query the refinement attends to.
+        """
+        rows = route_mask.shape[0]
+        repeats = rows // perception["bev_tokens"].shape[0]
+        bev = np.tile(perception["bev_tokens"], (repeats, 1, 1))
+        ego = np.tile(perception["ego_query"], (repeats, 1))
+        queries = np.tile(perception["plan_queries"], (repeats, 1, 1))
+        collected: dict[str, list[np.ndarray]] = {
+            k: [] for k in DECODER_OUTPUTS if k not in ("next_queries", "query")
+        }
+        last_query = ego
+        session = self.sessions["decoder_step"]
+        for step in range(self.num_steps):
+            feeds = {
+                "bev_tokens": bev,
+                "ego_query": ego,
+                "queries": queries,
+                "step": np.array(step, dtype=np.int64),
+                "route_mask": route_mask,
+                "noise": noise[step],
+            }
+            outputs = dict(zip(DECODER_OUTPUTS, session.run(None, feeds), strict=True))
+            queries, last_query = outputs["next_queries"], outputs["query"]
+            for key in collected:
+                collected[key].append(outputs[key])
+        decoded = {k: np.stack(v, axis=1) for k, v in collected.items()}
+        decoded["planning_query"] = last_query
+        return decoded
+
+    def refine(
+        self,
+        trajectory: np.ndarray,
+        planning_query: np.ndarray,
+        perception: Mapping[str, np.ndarray],
+    ) -> np.ndarray:
+        """Refine R·B stacked trajectories [R·B,T,3] against their own planning queries."""
+        repeats = trajectory.shape[0] // perception["bev_semantic"].shape[0]
+        feeds = {
+            "trajectory": trajectory,
+            "bev_semantic": np.tile(perception["bev_semantic"], (repeats, 1, 1, 1)),
+            "agent_queries": np.tile(perception["agent_queries"], (repeats, 1, 1)),
+            "ego_query": planning_query,
+        }
+        return self.sessions["refinement"].run(None, feeds)[0]
+
+    # ------------------------------------------------------------------ plan
+    def plan(
+        self,
+        camera: np.ndarray,
+        lidar: np.ndarray,
+        status: np.ndarray,
+        *,
+        proposals: bool = False,
+        samples: int = 0,
+        seed: int | None = None,
+        command: np.ndarray | None = None,
+    ) -> PlanResult:
+        """Plan for a batch of feature arrays (see the module docstring for the run layout)."""
+        if samples < 0:
+            raise ValueError(f"samples must be >= 0, got {samples}")
+        start = time.perf_counter()
+        camera, lidar, status = self._validated(camera, lidar, status)
+        batch = status.shape[0]
+        routed = self.route_mask(status, command)
+        masks = [routed]
+        if proposals:
+            masks += [one_hot(np.full(batch, e), self.num_experts) for e in range(self.num_experts)]
+        masks += [routed] * samples
+        runs = len(masks)
+        noise = np.zeros((self.num_steps, runs, batch, POSE_DIM), dtype=np.float32)
+        if samples:
+            noise[:, runs - samples :] = sample_noise(
+                np.random.default_rng(seed), samples, self.num_steps, batch
+            )
+        noise = noise.reshape(self.num_steps, runs * batch, POSE_DIM)
+
+        t0 = time.perf_counter()
+        perception = self.perceive(camera, lidar, status)
+        t1 = time.perf_counter()
+        decoded = self.decode(perception, np.concatenate(masks, axis=0), noise)
+        t2 = time.perf_counter()
+        refined = self.refine(decoded["waypoint"], decoded["planning_query"], perception)
+        t3 = time.perf_counter()
+
+        def per_run(array: np.ndarray) -> np.ndarray:
+            return array.reshape(runs, batch, *array.shape[1:])
+
+        refined_runs = per_run(refined)
+        first_sample = 1 + (self.num_experts if proposals else 0)
+        return PlanResult(
+            trajectory=refined_runs[0],
+            initial_trajectory=per_run(decoded["waypoint"])[0],
+            sigma=per_run(decoded["sigma"])[0],
+            router_weights=per_run(decoded["router_weights"])[0],
+            topk_indices=per_run(decoded["topk_indices"])[0],
+            proposals=refined_runs[1:first_sample].swapaxes(0, 1) if proposals else None,
+            samples=refined_runs[first_sample:].swapaxes(0, 1) if samples else None,
+            timings_ms={
+                "perception": (t1 - t0) * 1e3,
+                "decoder": (t2 - t1) * 1e3,
+                "refinement": (t3 - t2) * 1e3,
+                "total": (t3 - start) * 1e3,
+            },
+        )
+
+    def warmup(self, runs: int = 1) -> None:
+        """Plan zeros (with proposals and one sample) so every graph and shape is initialised."""
+        camera = np.zeros((1, *self.camera_shape), dtype=np.float32)
+        lidar = np.zeros((1, *self.lidar_shape), dtype=np.float32)
+        status = np.zeros((1, STATUS_DIM), dtype=np.float32)
+        status[0, DRIVING_COMMANDS.index("straight")] = 1.0
+        for _ in range(runs):
+            self.plan(camera, lidar, status, proposals=True, samples=1, seed=0)
