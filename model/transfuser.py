@@ -216,7 +216,12 @@ class AgentHead(nn.Module):
 
 
 class TransfuserPerception(nn.Module):
-    """camera [B,3,H,W] in [0,1] + LiDAR BEV [B,C,Hl,Wl] → :class:`PerceptionOutput`."""
+    """camera [B,3,H,W] in [0,1] + LiDAR BEV [B,C,Hl,Wl] → :class:`PerceptionOutput`.
+
+    As navsim's Transfuser, the BEV semantic head bilinearly resizes the whole FPN grid
+    (all of the LiDAR square) to the target map size (TargetConfig ``bev_height`` ×
+    ``bev_width``, which covers only the area ahead); the heads learn that mapping.
+    """
 
     def __init__(self, config: ArtemisConfig) -> None:
         super().__init__()

@@ -194,3 +194,32 @@ def test_parameter_counts_cover_the_module() -> None:
     assert paper["image_backbone"] == RESNET34_WITHOUT_FC
     assert paper["lidar_backbone"] == RESNET34_WITHOUT_FC - 2 * 7 * 7 * 64  # 1-channel stem
     assert 50e6 < paper["total"] < 65e6  # the authors report about 60M for perception
+
+
+def test_perception_exports_to_onnx_with_a_dynamic_batch(tmp_path) -> None:
+    ort = pytest.importorskip("onnxruntime")
+    config = demo_config()
+    model = TransfuserPerception(config).eval()
+    camera, lidar = inputs(config, batch=2)
+    batch = torch.export.Dim("batch", min=1, max=16)
+    names = list(vars(model(camera, lidar)))  # dataclass field order = graph output order
+    program = torch.onnx.export(
+        model,
+        (camera, lidar),
+        dynamo=True,
+        input_names=["camera", "lidar"],
+        output_names=names,
+        dynamic_shapes={"camera": {0: batch}, "lidar": {0: batch}},
+        verbose=False,
+    )
+    path = tmp_path / "perception.onnx"
+    program.save(str(path))
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    camera, lidar = inputs(config, batch=3, seed=2)
+    got = session.run(names, {"camera": camera.numpy(), "lidar": lidar.numpy()})
+    with torch.no_grad():
+        expected = model(camera, lidar)
+    for name, value in zip(names, got):
+        torch.testing.assert_close(
+            torch.from_numpy(value), getattr(expected, name), atol=1e-4, rtol=1e-4
+        )
