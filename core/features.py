@@ -1,0 +1,173 @@
+"""Sensor payload → model input arrays, as NAVSIM's Transfuser builds them (reference/navsim.md §3).
+
+Torch-free and shared by the feature cache (training) and the service (serving), so both see
+identical inputs. Everything is vectorised numpy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from artemis.core.config import CameraConfig, LidarConfig
+
+FRONT_CAMERA = "cam_f0"
+
+
+def _linear_taps(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Source indices and weights of cv2.INTER_LINEAR along one axis (half-pixel centres;
+    samples left of the first / right of the last source pixel clamp to it)."""
+    src = (np.arange(n_out, dtype=np.float64) + 0.5) * (n_in / n_out) - 0.5
+    i0 = np.floor(src).astype(np.int64)
+    frac = src - i0
+    frac[i0 < 0] = 0.0
+    i0 = np.clip(i0, 0, n_in - 1)
+    frac[i0 >= n_in - 1] = 0.0
+    i1 = np.minimum(i0 + 1, n_in - 1)
+    return i0, i1, frac.astype(np.float32)
+
+
+def resize_bilinear(image: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Resize ``[H, W, C]`` like ``cv2.resize(..., interpolation=cv2.INTER_LINEAR)``; float32 out.
+
+    Separable: rows first, then columns. cv2 uses 11-bit fixed-point weights for uint8, so its
+    results can differ from this exact arithmetic by at most one grey level.
+    """
+    if image.ndim != 3:
+        raise ValueError(f"image must be [H, W, C], got shape {image.shape}")
+    if height < 1 or width < 1:
+        raise ValueError(f"target size must be positive, got {height}x{width}")
+    r0, r1, fr = _linear_taps(image.shape[0], height)
+    top = np.take(image, r0, axis=0).astype(np.float32)
+    rows = top + (np.take(image, r1, axis=0).astype(np.float32) - top) * fr[:, None, None]
+    c0, c1, fc = _linear_taps(image.shape[1], width)
+    left = np.take(rows, c0, axis=1)
+    return left + (np.take(rows, c1, axis=1) - left) * fc[None, :, None]
+
+
+def camera_crop(image_height: int, image_width: int, cfg: CameraConfig) -> tuple[int, int]:
+    """(top/bottom, side) crop in pixels for a raw image size: the reference crop scaled."""
+    top = round(cfg.crop_top_bottom * image_height / cfg.reference_height)
+    side = round(cfg.crop_sides * image_width / cfg.reference_width)
+    if image_height - 2 * top < 1 or image_width - 2 * side < 1:
+        raise ValueError(
+            f"crop ({top}, {side}) leaves nothing of a {image_width}x{image_height} image"
+        )
+    return top, side
+
+
+def stitch_cameras(images: Mapping[str, np.ndarray], cfg: CameraConfig) -> np.ndarray:
+    """Crop and concatenate the cameras of ``cfg.cameras`` left to right, resize, scale to [0, 1].
+
+    Transfuser: ``l0[28:-28, 416:-416] | f0[28:-28] | r0[28:-28, 416:-416]`` for 1920×1080,
+    ``cv2.resize`` to the configured size, ``ToTensor`` (no normalisation). Every camera but
+    ``cam_f0`` gets the side crop. The resized image is rounded to uint8 levels first, as
+    cv2.resize on uint8 does. Keys are matched case-insensitively ("CAM_F0" == "cam_f0").
+    Returns float32 ``[3, cfg.height, cfg.width]``.
+    """
+    by_name = {str(k).lower(): v for k, v in images.items()}
+    missing = [name for name in cfg.cameras if name.lower() not in by_name]
+    if missing:
+        raise ValueError(f"missing camera image(s) {missing}; got {sorted(by_name)}")
+    arrays = [np.asarray(by_name[name.lower()]) for name in cfg.cameras]
+    for name, arr in zip(cfg.cameras, arrays):
+        if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
+            raise ValueError(
+                f"camera {name}: expected uint8 [H, W, 3], got {arr.dtype} {arr.shape}"
+            )
+    if len({arr.shape for arr in arrays}) != 1:
+        shapes = {name: arr.shape for name, arr in zip(cfg.cameras, arrays)}
+        raise ValueError(f"camera images differ in size: {shapes}")
+    height, width = arrays[0].shape[:2]
+    top, side = camera_crop(height, width, cfg)
+    crops = [
+        arr[top : height - top]
+        if name.lower() == FRONT_CAMERA
+        else arr[top : height - top, side : width - side]
+        for name, arr in zip(cfg.cameras, arrays)
+    ]
+    # Vertical interpolation commutes with horizontal concatenation: resize rows per crop
+    # (cheap views), then concatenate the few resulting rows and resize the columns.
+    r0, r1, fr = _linear_taps(height - 2 * top, cfg.height)
+    rows = []
+    for crop in crops:
+        upper = np.take(crop, r0, axis=0).astype(np.float32)
+        lower = np.take(crop, r1, axis=0).astype(np.float32)
+        rows.append(upper + (lower - upper) * fr[:, None, None])
+    stitched = np.concatenate(rows, axis=1)
+    c0, c1, fc = _linear_taps(stitched.shape[1], cfg.width)
+    left = np.take(stitched, c0, axis=1)
+    resized = left + (np.take(stitched, c1, axis=1) - left) * fc[None, :, None]
+    out = np.rint(np.clip(resized, 0.0, 255.0)) / np.float32(255.0)
+    return np.ascontiguousarray(out.transpose(2, 0, 1), dtype=np.float32)
+
+
+def _bin_index(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Bin of each value as ``np.histogramdd`` assigns it (half-open bins, the last closed);
+    -1 outside. Arithmetic guess, then a one-step correction against the exact edges."""
+    n = len(edges) - 1
+    idx = np.floor((values - edges[0]) * (n / (edges[-1] - edges[0])))
+    idx = np.clip(np.nan_to_num(idx, nan=-1.0), -1, n).astype(np.int64)
+    look = np.clip(idx, 0, n - 1)
+    idx = np.where((idx >= 0) & (idx < n) & (values < edges[look]), idx - 1, idx)
+    look = np.clip(idx, 0, n - 1)
+    idx = np.where((idx >= 0) & (idx < n) & (values >= edges[look + 1]), idx + 1, idx)
+    idx[values == edges[-1]] = n - 1
+    idx[(idx < 0) | (idx >= n) | (values < edges[0]) | (values > edges[-1])] = -1
+    return idx
+
+
+def _splat(
+    xy: np.ndarray, x_edges: np.ndarray, y_edges: np.ndarray, cfg: LidarConfig
+) -> np.ndarray:
+    """``np.histogramdd(xy, bins=(x_edges, y_edges))``, clipped and normalised, via bincount."""
+    nx, ny = len(x_edges) - 1, len(y_edges) - 1
+    ix = _bin_index(xy[:, 0], x_edges)
+    iy = _bin_index(xy[:, 1], y_edges)
+    keep = (ix >= 0) & (iy >= 0)
+    hist = np.bincount(ix[keep] * ny + iy[keep], minlength=nx * ny).reshape(nx, ny)
+    return np.minimum(hist, cfg.hist_max_per_pixel) / cfg.hist_max_per_pixel
+
+
+def lidar_bev(points: np.ndarray, cfg: LidarConfig) -> np.ndarray:
+    """BEV histogram of ego-frame points ``[N, C>=3]`` (x, y, z first): float32 ``[C_l, H, W]``.
+
+    Transfuser: keep z < max_height; the "above" channel counts z > split_height (the "below"
+    one, first when ``use_ground_plane``, z <= split_height); bins ``linspace(min, max, n+1)``;
+    clip at ``hist_max_per_pixel`` and divide by it. Rows are x bins (min_x → max_x), columns
+    y bins (min_y → max_y).
+    """
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f"points must be [N, C>=3] (x, y, z first), got shape {pts.shape}")
+    if not np.issubdtype(pts.dtype, np.number):
+        raise ValueError(f"points must be numeric, got dtype {pts.dtype}")
+    if pts.shape[0] > cfg.max_points:
+        raise ValueError(f"{pts.shape[0]} LiDAR points exceed max_points {cfg.max_points}")
+    xyz = pts[:, :3].astype(np.float64, copy=False)
+    xyz = xyz[xyz[:, 2] < cfg.max_height]
+    x_edges = np.linspace(cfg.min_x, cfg.max_x, cfg.height + 1)
+    y_edges = np.linspace(cfg.min_y, cfg.max_y, cfg.width + 1)
+    above = _splat(xyz[xyz[:, 2] > cfg.split_height, :2], x_edges, y_edges, cfg)
+    channels = [above]
+    if cfg.use_ground_plane:
+        channels.insert(0, _splat(xyz[xyz[:, 2] <= cfg.split_height, :2], x_edges, y_edges, cfg))
+    return np.stack(channels).astype(np.float32)
+
+
+def ego_status(velocity: np.ndarray, acceleration: np.ndarray, command: np.ndarray) -> np.ndarray:
+    """Transfuser's status vector: concat(command one-hot 4, velocity 2, acceleration 2), float32 [8]."""
+    parts = []
+    for name, value, size in (
+        ("command", command, 4),
+        ("velocity", velocity, 2),
+        ("acceleration", acceleration, 2),
+    ):
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+        if arr.shape != (size,):
+            raise ValueError(f"{name} must have {size} entries, got shape {np.shape(value)}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} has non-finite entries: {arr.tolist()}")
+        parts.append(arr)
+    return np.concatenate(parts).astype(np.float32)

@@ -1,0 +1,111 @@
+"""Known-value checks of the torch-free feature builders (camera stitch, LiDAR BEV, status)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from artemis.core.config import CameraConfig, LidarConfig
+from artemis.core.features import (
+    camera_crop,
+    ego_status,
+    lidar_bev,
+    resize_bilinear,
+    stitch_cameras,
+)
+
+
+def _cams(h: int, w: int) -> dict[str, np.ndarray]:
+    """Each camera's pixel holds (camera id, row % 256, column % 256) so crops can be traced."""
+    rows, cols = np.mgrid[0:h, 0:w]
+    out = {}
+    for k, name in enumerate(("cam_l0", "cam_f0", "cam_r0")):
+        out[name] = np.stack([np.full((h, w), 50 * (k + 1)), rows % 256, cols % 256], -1).astype(
+            np.uint8
+        )
+    return out
+
+
+def test_stitch_size_and_crop_offsets_at_reference_size() -> None:
+    """1920×1080 at identity resize: the stitched image is l0[28:-28, 416:-416] | f0[28:-28] | r0[...]."""
+    cams = _cams(1080, 1920)
+    cfg = CameraConfig(width=1088 + 1920 + 1088, height=1024)
+    out = stitch_cameras(cams, cfg)
+    assert out.shape == (3, 1024, 4096) and out.dtype == np.float32
+    pix = np.rint(out * 255).astype(int)
+    assert pix[0, 0, 0] == 50 and pix[0, 0, 1087] == 50 and pix[0, 0, 1088] == 100
+    assert pix[0, 0, 3007] == 100 and pix[0, 0, 3008] == 150
+    assert pix[1, 0, 0] == 28 and pix[1, 1023, 0] == (1051 % 256)  # rows 28..1051
+    assert pix[2, 0, 0] == 416 % 256 and pix[2, 0, 1087] == 1503 % 256  # l0 columns 416..1503
+    assert pix[2, 0, 1088] == 0 and pix[2, 0, 3007] == 1919 % 256  # f0 keeps every column
+
+
+def test_stitch_default_size_and_crop_scaling() -> None:
+    small = _cams(270, 480)  # a quarter of 1920×1080: crop 7 and 104 px
+    assert camera_crop(270, 480, CameraConfig()) == (7, 104)
+    out = stitch_cameras(
+        {k.upper(): v for k, v in small.items()}, CameraConfig(width=256, height=64)
+    )
+    assert out.shape == (3, 64, 256) and out.min() >= 0.0 and out.max() <= 1.0
+    # 272 + 480 + 272 = 1024 source columns → 256: 4:1, so f0 starts at output column 68
+    assert np.allclose(out[0, :, :68], 50 / 255) and np.allclose(out[0, :, 68:188], 100 / 255)
+    with pytest.raises(ValueError, match=r"missing camera image\(s\) \['cam_r0'\]"):
+        stitch_cameras({"cam_l0": small["cam_l0"], "cam_f0": small["cam_f0"]}, CameraConfig())
+    with pytest.raises(ValueError, match="differ in size"):
+        stitch_cameras({**small, "cam_r0": small["cam_r0"][:100]}, CameraConfig())
+    with pytest.raises(ValueError, match="uint8"):
+        stitch_cameras({**small, "cam_f0": small["cam_f0"].astype(float)}, CameraConfig())
+
+
+def test_resize_matches_half_pixel_bilinear() -> None:
+    img = np.arange(8, dtype=np.uint8).reshape(1, 8, 1) * 10
+    # 8 → 4: sample at 0.5, 2.5, 4.5, 6.5 → averages of neighbours
+    np.testing.assert_allclose(resize_bilinear(img, 1, 4)[0, :, 0], [5, 25, 45, 65])
+    # 8 → 16: sample at -0.25 (clamped), 0.25, ... 7.25 (clamped)
+    up = resize_bilinear(img, 1, 16)[0, :, 0]
+    assert up[0] == 0 and up[1] == pytest.approx(2.5) and up[-1] == 70
+
+
+def test_lidar_point_lands_in_expected_cell() -> None:
+    cfg = LidarConfig()  # [-32, 32]² m at 4 px/m → 256×256
+    pts = np.array(
+        [[10.1, -5.3, 1.0], [10.1, -5.3, 1.0], [0.0, 0.0, 0.1], [3.0, 3.0, 150.0]], np.float32
+    )
+    bev = lidar_bev(pts, cfg)
+    assert bev.shape == (1, 256, 256) and bev.dtype == np.float32
+    row, col = int((10.1 + 32) * 4), int((-5.3 + 32) * 4)  # (168, 106)
+    assert bev[0, row, col] == pytest.approx(2 / 5)
+    assert bev.sum() == pytest.approx(2 / 5)  # below split height and above max height dropped
+    ground = lidar_bev(pts, LidarConfig(use_ground_plane=True))
+    assert ground.shape == (2, 256, 256) and ground[0, 128, 128] == pytest.approx(1 / 5)
+    assert ground[1, row, col] == pytest.approx(2 / 5)
+    many = np.tile([[-32.0, 32.0, 5.0]], (9, 1))  # both on the outer edges: last bin of y
+    assert lidar_bev(many, cfg)[0, 0, 255] == 1.0  # clipped at hist_max_per_pixel
+
+
+def test_lidar_matches_histogramdd_and_errors() -> None:
+    rng = np.random.default_rng(0)
+    pts = np.concatenate(
+        [rng.uniform(-40, 40, (5000, 3)), np.linspace(-32, 32, 257)[:, None].repeat(3, 1)]
+    )
+    pts[:, 2] = rng.uniform(-1, 3, len(pts))
+    cfg = LidarConfig(pixels_per_meter=2.0)
+    above = pts[pts[:, 2] > cfg.split_height]
+    edges = np.linspace(-32, 32, 129)
+    ref = np.minimum(np.histogramdd(above[:, :2], bins=(edges, edges))[0], 5) / 5
+    np.testing.assert_array_equal(lidar_bev(pts, cfg)[0], ref.astype(np.float32))
+    assert lidar_bev(np.zeros((0, 6)), cfg).sum() == 0
+    with pytest.raises(ValueError, match=r"\[N, C>=3\]"):
+        lidar_bev(np.zeros((10, 2)), cfg)
+    with pytest.raises(ValueError, match="max_points"):
+        lidar_bev(np.zeros((11, 3)), LidarConfig(max_points=10))
+
+
+def test_ego_status_order_and_errors() -> None:
+    status = ego_status([3.0, 0.5], [-1.0, 0.25], [0, 1, 0, 0])
+    assert status.dtype == np.float32
+    assert status.tolist() == [0, 1, 0, 0, 3.0, 0.5, -1.0, 0.25]
+    with pytest.raises(ValueError, match="command must have 4 entries"):
+        ego_status([1, 0], [0, 0], [1, 0, 0])
+    with pytest.raises(ValueError, match="velocity has non-finite"):
+        ego_status([np.nan, 0], [0, 0], [1, 0, 0, 0])
