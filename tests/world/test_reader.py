@@ -9,13 +9,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
+from PIL import Image
+from shapely.geometry import Point
+
 from artemis.core.geometry import global_to_local_poses, local_to_global_poses, yaw_from_quaternion
 from artemis.world.navsim.logs import LogError, list_logs, load_log
 from artemis.world.navsim.maps import MapError, NuPlanMap, load_map
 from artemis.world.navsim.pcd import PCDError, write_pcd
 from artemis.world.navsim.scene import Scene, SceneFilter, SceneLoader, SensorError
-from PIL import Image
-from shapely.geometry import Point
 
 FOLLOW = "2021.01.01.00.00.00_veh-00_00000_00020"
 BRAKE = "2021.01.01.01.00.00_veh-00_00000_00020"
@@ -206,3 +208,26 @@ def test_scene_sensors_and_sensor_errors(navsim_micro: Path, tmp_path: Path) -> 
         scene.camera_image(3, "CAM_X9")
     with pytest.raises(PCDError, match="not found"):
         scene.lidar_points(4)
+
+
+def test_layer_in_wgs84_is_reprojected_to_the_map_crs(tmp_path: Path) -> None:
+    """Real nuPlan layers are stored in lon/lat; the devkit's ``to_crs`` makes them UTM."""
+    from pyogrio.raw import write
+    from pyproj import Transformer
+
+    path = tmp_path / "map.gpkg"
+    meta_fields = [
+        np.array(["projectedCoordSystem"], dtype=object),
+        np.array(["EPSG:32611"], dtype=object),
+    ]
+    write(path, None, meta_fields, fields=["key", "value"], layer="meta", driver="GPKG")
+    to_lonlat = Transformer.from_crs("EPSG:32611", "EPSG:4326", always_xy=True)
+    lon, lat = to_lonlat.transform(
+        [664000.0, 664010.0, 664010.0], [3997000.0, 3997000.0, 3997010.0]
+    )
+    tri = shapely.Polygon(list(zip(lon, lat)))
+    write(path, np.array([shapely.to_wkb(tri)], dtype=object), [], fields=[], layer="walkways",
+          driver="GPKG", geometry_type="Polygon", crs="EPSG:4326", append=True)  # fmt: skip
+    walk = NuPlanMap(path, "us-nv-las-vegas-strip").layer("walkways")[0].geometry
+    assert walk.area == pytest.approx(50.0, rel=1e-6)
+    assert walk.bounds == pytest.approx((664000.0, 3997000.0, 664010.0, 3997010.0), abs=1e-4)
