@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from artemis.world.navsim.pcd import HEADER_KEYS, PCDError, read_pcd, write_pcd
 
 

@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from PIL import Image, UnidentifiedImageError
+
 from artemis.core.geometry import (
     global_to_local_poses,
     local_to_global_points,
@@ -23,7 +25,6 @@ from artemis.core.geometry import (
 from artemis.world.navsim.logs import CAMERA_NAMES, list_logs, load_log
 from artemis.world.navsim.maps import NuPlanMap, load_map
 from artemis.world.navsim.pcd import read_pcd
-from PIL import Image, UnidentifiedImageError
 
 
 class SensorError(ValueError):
