@@ -14,8 +14,9 @@ import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-from artemis.service.errors import ApiError
 from PIL import Image, UnidentifiedImageError
+
+from artemis.service.errors import ApiError
 
 IMAGE_FORMATS = ("JPEG", "PNG")
 FLOAT_BYTES = 4

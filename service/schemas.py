@@ -72,7 +72,7 @@ class Proposal(BaseModel):
 class ModelInfo(BaseModel):
     name: str
     version: str
-    digest: str = Field(description="sha256 over the graphs' checksums (Manifest.digest)")
+    digest: str = Field(description="sha256 of the bundle's manifest.json (it pins every graph)")
 
 
 class PlanResponse(BaseModel):

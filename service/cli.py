@@ -1,0 +1,99 @@
+"""``artemis serve``: run the planner service under uvicorn.
+
+Flags override ``ARTEMIS_*`` environment variables, which override the defaults. Without
+``--bundle`` (or ``ARTEMIS_BUNDLE``) the shipped demo bundle is served. The bundle is checked
+before uvicorn starts so that a missing or corrupt bundle ends with one clear line and exit
+code 2; SIGTERM/SIGINT stop accepting, let in-flight requests finish within the grace period
+and exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from artemis.core.manifest import BundleError, load_bundle_manifest
+from artemis.service.logging import configure_logging
+from artemis.service.settings import ServiceSettings, settings_from_env
+
+EXIT_BAD_BUNDLE = 2
+EXIT_STARTUP_FAILED = 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="artemis serve", description="Serve an ARTEMIS bundle over HTTP."
+    )
+    p.add_argument("--bundle", type=Path, help="bundle directory (default: the demo bundle)")
+    p.add_argument("--host", help="bind address (ARTEMIS_HOST, default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="port (ARTEMIS_PORT, default 8000; 0 picks a free one)")
+    p.add_argument("--threads", type=int, help="intra-op threads per run (ARTEMIS_THREADS)")
+    p.add_argument("--workers", type=int, help="concurrent planning runs (ARTEMIS_WORKERS)")
+    p.add_argument("--queue-size", type=int, help="requests that may wait (ARTEMIS_QUEUE_SIZE)")
+    p.add_argument("--max-body-bytes", type=int, help="request body limit (ARTEMIS_MAX_BODY_BYTES)")
+    p.add_argument("--batch-max", type=int, help="micro-batch size, 1 = off (ARTEMIS_BATCH_MAX)")
+    p.add_argument("--batch-wait-ms", type=float, help="micro-batch wait (ARTEMIS_BATCH_WAIT_MS)")
+    p.add_argument(
+        "--shutdown-grace-s", type=float, help="graceful shutdown (ARTEMIS_SHUTDOWN_GRACE_S)"
+    )
+    p.add_argument(
+        "--warmup-runs", type=int, help="warm-up plans before ready (ARTEMIS_WARMUP_RUNS)"
+    )
+    p.add_argument("--log-level", help="log level (ARTEMIS_LOG_LEVEL, default info)")
+    return p
+
+
+def resolve_settings(argv: list[str]) -> ServiceSettings:
+    args = build_parser().parse_args(argv)
+    return settings_from_env().with_overrides(**vars(args))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``artemis serve``; returns the process exit code."""
+    import uvicorn
+
+    from artemis.service.app import create_app
+
+    try:
+        settings = resolve_settings(list(sys.argv[1:] if argv is None else argv))
+    except ValueError as exc:
+        print(f"artemis serve: {exc}", file=sys.stderr)
+        return EXIT_BAD_BUNDLE
+    configure_logging(settings.log_level)
+    bundle = settings.bundle_dir
+    try:
+        load_bundle_manifest(bundle, verify=True)
+    except BundleError as exc:
+        hint = "" if settings.bundle else " (no --bundle given: this is the shipped demo bundle)"
+        print(f"artemis serve: bad bundle{hint}: {exc}", file=sys.stderr)
+        return EXIT_BAD_BUNDLE
+    fatal: list[str] = []
+    server: uvicorn.Server | None = None
+
+    def on_fatal(message: str) -> None:
+        fatal.append(message)
+        if server is not None:
+            server.should_exit = True
+
+    app = create_app(settings, on_fatal=on_fatal)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        access_log=False,
+        log_config=None,
+        timeout_graceful_shutdown=settings.shutdown_grace_s,
+        lifespan="on",
+    )
+    server = uvicorn.Server(config)
+    server.run()
+    if fatal or not server.started:
+        reason = fatal[0] if fatal else "start-up failed (see the log above)"
+        print(f"artemis serve: {reason}", file=sys.stderr)
+        return EXIT_STARTUP_FAILED
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

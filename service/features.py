@@ -1,0 +1,54 @@
+"""Decoded payload → model inputs, through ``artemis.core.features`` (the training code).
+
+One thin adapter so the service builds features with exactly the functions and the
+preprocessing config (from the bundle manifest) that the training cache used. A payload the
+core code refuses (e.g. cameras of different sizes) is the client's error: 422 naming it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from artemis.core import features
+from artemis.core.config import DRIVING_COMMANDS, FeatureConfig
+from artemis.service.errors import ApiError
+
+
+def command_one_hot(command: str) -> np.ndarray:
+    """Driving command name → one-hot (left, straight, right, unknown) as NAVSIM orders it."""
+    if command not in DRIVING_COMMANDS:
+        raise ApiError(
+            422,
+            "validation_error",
+            f"ego.driving_command: {command!r} is not one of {list(DRIVING_COMMANDS)}",
+        )
+    one_hot = np.zeros(len(DRIVING_COMMANDS), dtype=np.float32)
+    one_hot[DRIVING_COMMANDS.index(command)] = 1.0
+    return one_hot
+
+
+def build_features(
+    images: Mapping[str, np.ndarray],
+    points: np.ndarray,
+    velocity: Sequence[float],
+    acceleration: Sequence[float],
+    command: str,
+    config: FeatureConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """camera [3, H, W], LiDAR BEV [C, H, W] and ego status [8], all float32, unbatched."""
+    try:
+        camera = features.stitch_cameras(dict(images), config.camera)
+    except ValueError as exc:
+        raise ApiError(422, "invalid_image", f"cameras: {exc}") from None
+    try:
+        lidar = features.lidar_bev(points, config.lidar)
+    except ValueError as exc:
+        raise ApiError(422, "invalid_lidar", f"lidar.points: {exc}") from None
+    status = features.ego_status(
+        np.asarray(velocity, dtype=np.float32),
+        np.asarray(acceleration, dtype=np.float32),
+        command_one_hot(command),
+    )
+    return camera, lidar, status
