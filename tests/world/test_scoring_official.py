@@ -1,0 +1,74 @@
+"""THE KEY TEST (issue 8): our EPDMS matches the official NAVSIM devkit on navsim-micro."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from artemis.world.navsim.logs import list_logs, load_log
+from artemis.world.scoring.config import ScoringConfig
+from artemis.world.scoring.map_view import open_map
+from artemis.world.scoring.metric_cache import build_metric_cache
+from artemis.world.scoring.pdm_score import EPDMS_COLUMNS, epdms, extended_comfort, score_trajectory
+
+TOL = 1e-3
+
+
+@pytest.fixture(scope="module")
+def caches(navsim_micro):
+    cfg = ScoringConfig()
+    out = []
+    for log in list_logs(navsim_micro, "mini"):
+        frames = load_log(log)
+        for start in range(len(frames) - 14 + 1):
+            window = frames[start : start + 14]
+            view = open_map(str(navsim_micro / "maps"), window[3]["map_location"])
+            out.append(build_metric_cache(window, view, cfg))
+    return cfg, out
+
+
+def _score(cfg, caches, planner):
+    rows = []
+    for cache in caches:
+        row = score_trajectory(cache, planner(cache), cfg)
+        row.update(token=cache.token, log_name=cache.log_name, start_time_s=cache.start_time_s)
+        rows.append(row)
+    ec = extended_comfort(rows, cfg)
+    for row in rows:
+        row["two_frame_extended_comfort"] = ec.get(row["token"], math.nan)
+        row["score"] = epdms(row, cfg)
+    return {r["token"]: r for r in rows}
+
+
+def _constant_velocity(cache):
+    speed = float(np.hypot(*cache.initial_state[3:5]))
+    return np.array([[(i + 1) * 0.5 * speed, 0.0, 0.0] for i in range(8)])
+
+
+@pytest.mark.parametrize(
+    ("csv_name", "planner"),
+    [
+        ("human_agent.csv", lambda c: c.human_future),
+        ("constant_velocity_agent.csv", _constant_velocity),
+    ],
+)
+def test_matches_official(navsim_micro, caches, csv_name, planner):
+    cfg, cache_list = caches
+    ours = _score(cfg, cache_list, planner)
+    official = list(csv.DictReader(open(navsim_micro / "official" / csv_name)))
+    tokens = [r["token"] for r in official if r["token"] != "average_all_frames"]
+    assert sorted(tokens) == sorted(ours), "token sets differ"
+    for row in official:
+        if row["token"] == "average_all_frames":
+            continue
+        mine = ours[row["token"]]
+        for key in (*EPDMS_COLUMNS, "score"):
+            want = float(row[key]) if row[key] != "" else math.nan
+            got = mine[key]
+            if math.isnan(want):
+                assert math.isnan(got), (row["token"], key)
+            else:
+                assert abs(got - want) <= TOL, (row["token"], key, got, want)
