@@ -58,7 +58,8 @@ def _constant_velocity(cache):
 def test_matches_official(navsim_micro, caches, csv_name, planner):
     cfg, cache_list = caches
     ours = _score(cfg, cache_list, planner)
-    official = list(csv.DictReader(open(navsim_micro / "official" / csv_name)))
+    with open(navsim_micro / "official" / csv_name) as handle:
+        official = list(csv.DictReader(handle))
     tokens = [r["token"] for r in official if r["token"] != "average_all_frames"]
     assert sorted(tokens) == sorted(ours), "token sets differ"
     for row in official:
