@@ -15,9 +15,10 @@ from typing import Literal
 import numpy as np
 import torch
 import torch.nn.functional as F
-from artemis.model.config import LossConfig, LossWeights
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
+
+from artemis.model.config import LossConfig, LossWeights
 
 Stage = Literal["perception", "end_to_end"]
 STAGES: tuple[str, ...] = ("perception", "end_to_end")
@@ -138,6 +139,12 @@ def _check(tensors: Mapping[str, Tensor], kind: str, key: str, shape: tuple[int 
     return value
 
 
+def _prediction(predictions: Mapping[str, Tensor], key: str, shape: tuple[int | None, ...]):
+    """A checked prediction in float32, so bf16/fp16 autocast outputs are scored in full
+    precision (the loss runs inside the training loop's autocast region)."""
+    return _check(predictions, "predictions", key, shape).float()
+
+
 class ArtemisLoss(nn.Module):
     """Weighted sum of the ARTEMIS losses for one training stage.
 
@@ -152,7 +159,7 @@ class ArtemisLoss(nn.Module):
     ``LossConfig.initial_trajectory_l1`` × L1 on the autoregressive means ``mu`` (default 0:
     the paper names one planning L1 and the NLL already supervises ``mu``). Returns
     ``(total, components)`` where components holds each unweighted term and the total as
-    Python floats for logging.
+    Python floats for logging. Predictions are cast to float32 before scoring.
     """
 
     def __init__(self, config: LossConfig, stage: Stage = "end_to_end") -> None:
@@ -172,27 +179,27 @@ class ArtemisLoss(nn.Module):
             gt_traj = _check(targets, "targets", "trajectory", (None, None, 3))
             shape = tuple(gt_traj.shape)
         if w.trajectory:
-            final = _check(predictions, "predictions", "trajectory", shape)
+            final = _prediction(predictions, "trajectory", shape)
             l1 = trajectory_l1(final, gt_traj)
             if self.config.initial_trajectory_l1:
-                mu = _check(predictions, "predictions", "mu", shape)
+                mu = _prediction(predictions, "mu", shape)
                 l1 = l1 + self.config.initial_trajectory_l1 * trajectory_l1(mu, gt_traj)
             terms["trajectory"] = (w.trajectory, l1)
         if w.nll:
-            mu = _check(predictions, "predictions", "mu", shape)
-            sigma = _check(predictions, "predictions", "sigma", shape)
+            mu = _prediction(predictions, "mu", shape)
+            sigma = _prediction(predictions, "sigma", shape)
             if bool((sigma <= 0).any()):
                 raise ValueError("predictions['sigma'] must be strictly positive")
             terms["nll"] = (w.nll, gaussian_nll(mu, sigma, gt_traj))
         if w.bev_semantic:
-            logits = _check(predictions, "predictions", "bev_semantic", (None, None, None, None))
+            logits = _prediction(predictions, "bev_semantic", (None, None, None, None))
             b, _, h, wd = logits.shape
             gt_map = _check(targets, "targets", "bev_semantic_map", (b, h, wd))
             terms["bev_semantic"] = (w.bev_semantic, bev_semantic_loss(logits, gt_map))
         if w.agent_class or w.agent_box:
-            logits = _check(predictions, "predictions", "agent_logits", (None, None))
+            logits = _prediction(predictions, "agent_logits", (None, None))
             b, a = logits.shape
-            states = _check(predictions, "predictions", "agent_states", (b, a, 5))
+            states = _prediction(predictions, "agent_states", (b, a, 5))
             gt_states = _check(targets, "targets", "agent_states", (b, None, 5))
             gt_valid = _check(targets, "targets", "agent_labels", (b, gt_states.shape[1]))
             class_loss, box_loss = agent_losses(

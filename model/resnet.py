@@ -11,8 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from artemis.model.config import BackboneConfig
 from torch import Tensor, nn
+
+from artemis.model.config import BackboneConfig
 
 
 class BasicBlock(nn.Module):

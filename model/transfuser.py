@@ -19,9 +19,10 @@ from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
+from torch import Tensor, nn
+
 from artemis.model.config import ArtemisConfig, PerceptionConfig
 from artemis.model.resnet import ResNet, load_pretrained, stage_sizes
-from torch import Tensor, nn
 
 NUM_BOX_FIELDS = 5  # x, y, heading, length, width
 IMAGE_CHANNELS = 3

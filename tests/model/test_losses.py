@@ -9,6 +9,7 @@ from dataclasses import replace
 import pytest
 import torch
 import torch.nn.functional as F
+
 from artemis.model.config import LossConfig, LossWeights
 from artemis.model.losses import (
     ArtemisLoss,
@@ -216,3 +217,14 @@ def test_bad_inputs_name_what_is_wrong() -> None:
         ArtemisLoss(replace(LossConfig(), perception=LossWeights()), "perception")(
             predictions, targets
         )
+
+
+def test_half_precision_predictions_are_scored_in_float32() -> None:
+    predictions, targets = perfect_batch()
+    predictions["mu"] = predictions["mu"] + 0.25
+    predictions["agent_states"] = predictions["agent_states"] + 0.5
+    loss_fn = ArtemisLoss(LossConfig(), "end_to_end")
+    reference, _ = loss_fn(predictions, targets)
+    half, _ = loss_fn({k: v.bfloat16() for k, v in predictions.items()}, targets)
+    assert half.dtype == torch.float32
+    assert half.item() == pytest.approx(reference.item(), rel=2e-2)

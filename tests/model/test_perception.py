@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import pytest
 import torch
+
 from artemis.model.config import BackboneConfig, demo_config, paper_config
 from artemis.model.losses import ArtemisLoss
 from artemis.model.resnet import ResNet, load_pretrained, stage_sizes
@@ -171,19 +172,6 @@ def test_gradients_reach_every_perception_parameter() -> None:
     assert not dead, f"no gradient reached {dead}"
 
 
-def test_perception_traces_with_torch_export_strict() -> None:
-    config = demo_config()
-    model = TransfuserPerception(config).eval()
-    camera, lidar = inputs(config, batch=2)
-    exported = torch.export.export(model, (camera, lidar), strict=True)
-    other_camera, other_lidar = inputs(config, batch=2, seed=1)
-    with torch.no_grad():
-        expected = model(other_camera, other_lidar)
-        got = exported.module()(other_camera, other_lidar)
-    for name in vars(expected):
-        torch.testing.assert_close(getattr(got, name), getattr(expected, name))
-
-
 def test_parameter_counts_cover_the_module() -> None:
     config = demo_config()
     model = TransfuserPerception(config)
@@ -196,29 +184,39 @@ def test_parameter_counts_cover_the_module() -> None:
     assert 50e6 < paper["total"] < 65e6  # the authors report about 60M for perception
 
 
-def test_perception_exports_to_onnx_with_a_dynamic_batch(tmp_path) -> None:
+def test_perception_exports_strict_with_dynamic_batch_and_to_onnx(tmp_path) -> None:
+    """torch.export (strict, dynamic batch) matches eager; the same program runs in ORT."""
     ort = pytest.importorskip("onnxruntime")
     config = demo_config()
     model = TransfuserPerception(config).eval()
     camera, lidar = inputs(config, batch=2)
     batch = torch.export.Dim("batch", min=1, max=16)
-    names = list(vars(model(camera, lidar)))  # dataclass field order = graph output order
-    program = torch.onnx.export(
+    exported = torch.export.export(
         model,
+        (camera, lidar),
+        dynamic_shapes={"camera": {0: batch}, "lidar": {0: batch}},
+        strict=True,
+    )
+    camera, lidar = inputs(config, batch=3, seed=1)
+    with torch.no_grad():
+        expected = model(camera, lidar)
+        traced = exported.module()(camera, lidar)
+    names = list(vars(expected))  # dataclass field order = graph output order
+    for name in names:
+        torch.testing.assert_close(getattr(traced, name), getattr(expected, name))
+
+    program = torch.onnx.export(
+        exported,
         (camera, lidar),
         dynamo=True,
         input_names=["camera", "lidar"],
         output_names=names,
-        dynamic_shapes={"camera": {0: batch}, "lidar": {0: batch}},
         verbose=False,
     )
     path = tmp_path / "perception.onnx"
     program.save(str(path))
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    camera, lidar = inputs(config, batch=3, seed=2)
     got = session.run(names, {"camera": camera.numpy(), "lidar": lidar.numpy()})
-    with torch.no_grad():
-        expected = model(camera, lidar)
     for name, value in zip(names, got):
         torch.testing.assert_close(
             torch.from_numpy(value), getattr(expected, name), atol=1e-4, rtol=1e-4
