@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from artemis.model.config import ArtemisConfig
 from torch import nn
+
+from artemis.model.config import ArtemisConfig
 
 REQUIRED_KEYS: tuple[str, ...] = (
     "config",

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from artemis.core.config import FeatureConfig
 from artemis.model.data.store import (
     CacheError,

@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
+
 from artemis.core.config import FeatureConfig
 from artemis.model.data.store import (
     FEATURE_KEYS,
@@ -17,7 +19,6 @@ from artemis.model.data.store import (
     read_entry,
     validate_entry,
 )
-from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 Batch = dict[str, Any]
 
@@ -147,7 +148,11 @@ def make_loader(
     num_workers: int = 0,
     drop_last: bool = True,
 ) -> tuple[DataLoader, ResumableDistributedSampler]:
-    """A loader of this rank's shard (``batch_size`` per rank) and its sampler."""
+    """A loader of this rank's shard (``batch_size`` per rank) and its sampler.
+
+    The loader has its own generator: creating an iterator (every epoch, and on resume) then
+    leaves the global torch RNG, and with it dropout, untouched, which exact resume needs.
+    """
     if batch_size < 1:
         raise ValueError(f"batch size must be >= 1, got {batch_size}")
     sampler = ResumableDistributedSampler(dataset, world_size, rank, seed, shuffle)
@@ -164,5 +169,6 @@ def make_loader(
         collate_fn=collate_batch,
         drop_last=drop_last,
         persistent_workers=False,
+        generator=torch.Generator().manual_seed(seed),
     )
     return loader, sampler

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
 from artemis.core.config import FeatureConfig
 from artemis.model.data.store import Manifest, SplitRecord, cache_dir, entry_relpath, write_entry
 

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from artemis.core.config import FeatureConfig
 
 CACHE_FORMAT_VERSION = 1

@@ -1,0 +1,170 @@
+"""``artemis train``: staged (perception, then end-to-end) and distributed ARTEMIS training.
+
+Single process: ``artemis train --data DIR --split NAME --config demo --out RUN``.
+Several processes or machines: ``torchrun --nproc_per_node N -m artemis.model.train ...``
+(DDP; gloo on CPU, nccl on GPU). ``artemis train plot RUN`` draws the training curves.
+The feature cache of each split is built on first use (rank 0) under ``--cache``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from artemis.model.config import ArtemisConfig, resolve_config
+from artemis.model.training.config import TrainConfig
+
+DISPATCHES = ("batch-reallocation", "dense", "per-sample")
+
+
+def parser() -> argparse.ArgumentParser:
+    d = TrainConfig()
+    p = argparse.ArgumentParser(prog="artemis train", description=__doc__)
+    p.add_argument("--data", required=True, help="data root (navsim_logs/, sensor_blobs/, maps/)")
+    p.add_argument("--split", required=True, help="training split")
+    p.add_argument("--config", default="demo", help="demo | paper | model config JSON")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, metrics, configs)")
+    p.add_argument("--val-split", default=None, help="held-out split for validation")
+    p.add_argument("--cache", default=None, help="feature cache root (default DATA/artemis-cache)")
+    p.add_argument("--cache-workers", type=int, default=1, help="processes building the cache")
+    p.add_argument("--train-config", default=None, help="TrainConfig JSON (flags override it)")
+    p.add_argument(
+        "--steps-perception", type=int, default=None, help=f"default {d.steps_perception}"
+    )
+    p.add_argument("--steps-e2e", type=int, default=None, help=f"default {d.steps_e2e}")
+    p.add_argument(
+        "--batch-size", type=int, default=None, help=f"global batch, default {d.batch_size}"
+    )
+    p.add_argument("--grad-accum", type=int, default=None, help="micro-batches per rank and step")
+    p.add_argument("--lr", type=float, default=None, help=f"default {d.lr}")
+    p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default cpu")
+    p.add_argument("--dispatch", choices=DISPATCHES, default=None, help="MoE dispatch in training")
+    p.add_argument("--val-every", type=int, default=None, help=f"steps, default {d.val_every}")
+    p.add_argument(
+        "--checkpoint-every", type=int, default=None, help=f"default {d.checkpoint_every}"
+    )
+    p.add_argument("--workers", type=int, default=None, help="data-loader workers per rank")
+    p.add_argument("--seed", type=int, default=None, help=f"default {d.seed}")
+    p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoints/last.pt")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def train_config_from_args(args: argparse.Namespace) -> TrainConfig:
+    cfg = TrainConfig.load(args.train_config) if args.train_config else TrainConfig()
+    overrides: dict[str, Any] = {
+        "steps_perception": args.steps_perception,
+        "steps_e2e": args.steps_e2e,
+        "batch_size": args.batch_size,
+        "grad_accum": args.grad_accum,
+        "lr": args.lr,
+        "device": args.device,
+        "val_every": args.val_every,
+        "checkpoint_every": args.checkpoint_every,
+        "num_workers": args.workers,
+        "seed": args.seed,
+    }
+    if args.no_progress:
+        overrides["progress"] = False
+    return cfg.replace(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def model_config_from_args(args: argparse.Namespace) -> ArtemisConfig:
+    config = resolve_config(args.config)
+    if args.dispatch is not None:
+        config = config.replace(planner=dataclasses.replace(config.planner, dispatch=args.dispatch))
+    return config
+
+
+def ensure_cache(data: str, split: str, config: ArtemisConfig, root: Path, workers: int) -> None:
+    """Build (or finish) the split's cache unless its manifest says it is complete."""
+    from artemis.model.data.cache import CacheBuildConfig, build_cache
+    from artemis.model.data.store import CacheError, Manifest, cache_dir
+
+    try:
+        record = Manifest.load(cache_dir(root, config.features)).splits.get(split)
+    except CacheError:
+        record = None
+    if record is not None and record.complete:
+        return
+    summary = build_cache(data, split, config.features, root, CacheBuildConfig(workers=workers))
+    if not summary.ok:
+        first = next(iter(summary.failed.items()))
+        raise RuntimeError(
+            f"caching {split}: {len(summary.failed)} scene(s) failed, e.g. {first[0]}: {first[1]}"
+        )
+
+
+def _install_stop_handlers(trainer: Any) -> None:
+    def handler(signum: int, _frame: Any) -> None:
+        if getattr(trainer, "_stop_requested", False):
+            raise KeyboardInterrupt
+        print(f"\nsignal {signum}: stopping after this step (again to abort)", file=sys.stderr)
+        trainer.request_stop()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+
+
+def run_training(args: argparse.Namespace) -> int:
+    from artemis.model.data.dataset import CachedDataset
+    from artemis.model.training.distributed import barrier, init_distributed, shutdown
+    from artemis.model.training.loop import Trainer
+
+    cfg = train_config_from_args(args)
+    config = model_config_from_args(args)
+    ctx = init_distributed(cfg.device)
+    try:
+        root = Path(args.cache) if args.cache else Path(args.data) / "artemis-cache"
+        splits = [args.split] + ([args.val_split] if args.val_split else [])
+        if ctx.is_main:
+            for split in splits:
+                ensure_cache(args.data, split, config, root, args.cache_workers)
+        barrier(ctx)
+        train_set = CachedDataset(root, args.split, config.features)
+        val_set = CachedDataset(root, args.val_split, config.features) if args.val_split else None
+        trainer = Trainer(config, cfg, train_set, args.out, ctx, val_set, resume=args.resume)
+        _install_stop_handlers(trainer)
+        summary = trainer.run()
+    finally:
+        shutdown(ctx)
+    if ctx.is_main:
+        state = "interrupted (resume with --resume)" if summary["interrupted"] else "done"
+        print(f"train: {state} at step {summary['step']}; validation {summary['val']}")
+    return 130 if summary["interrupted"] else 0
+
+
+def plot_main(argv: list[str]) -> int:
+    from artemis.model.training.metrics import plot_run
+
+    p = argparse.ArgumentParser(prog="artemis train plot", description="plot training curves")
+    p.add_argument("run", help="run folder with metrics.jsonl")
+    p.add_argument("--out", default=None, help="PNG path (default RUN/training_curves.png)")
+    args = p.parse_args(argv)
+    try:
+        out = plot_run(args.run, args.out)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"artemis train plot: {exc}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["plot"]:
+        return plot_main(argv[1:])
+    args = parser().parse_args(argv)
+    try:
+        return run_training(args)
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        print(f"artemis train: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Staged (perception, then end-to-end), resumable and distributed training of ARTEMIS."""
