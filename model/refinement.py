@@ -23,15 +23,17 @@ Stage 1, semantic-kinematic optimisation:
 
 Stage 2, cascaded cross-attention (``cross_attention_layers``, 0..3): per layer, tokens =
 state + embedding of the current points; cross-attention to the agent queries, then to the ego
-planning query, then an FFN; a zero-initialised head adds an offset to the points (the
-DiffusionDrive pattern: BEV → agents → ego, refine, repeat).
+planning query, then an FFN; a zero-initialised head on the normalised state adds an offset
+(metres, radians; unscaled so one optimiser step moves a point by centimetres, not metres) to
+the points (the DiffusionDrive pattern: BEV → agents → ego, refine, repeat).
 """
 
 from __future__ import annotations
 
 import torch
-from artemis.model.config import PlannerConfig, RefinementConfig
 from torch import Tensor, nn
+
+from artemis.model.config import PlannerConfig, RefinementConfig
 
 MAX_CROSS_ATTENTION_LAYERS = 3
 
@@ -119,6 +121,7 @@ class CrossAttentionRefiner(nn.Module):
         self.ffn = nn.Sequential(
             nn.Linear(d_model, config.d_ffn), nn.GELU(), nn.Linear(config.d_ffn, d_model)
         )
+        self.offset_norm = nn.LayerNorm(d_model)
         self.offset = nn.Linear(d_model, 3)
         nn.init.zeros_(self.offset.weight)
         nn.init.zeros_(self.offset.bias)
@@ -132,7 +135,7 @@ class CrossAttentionRefiner(nn.Module):
         h = self.ego_norm(x)
         x = x + self.ego_attn(h, ego, ego, need_weights=False)[0]
         x = x + self.ffn(self.ffn_norm(x))
-        return x, points + self.offset(x) * scale
+        return x, points + self.offset(self.offset_norm(x))
 
 
 class TrajectoryRefinement(nn.Module):
