@@ -225,6 +225,6 @@ def _open_manifest(folder: Path, cfg: FeatureConfig) -> Manifest:
         if (folder / "manifest.json").exists():
             raise
         return Manifest.create(cfg)
-    if manifest.feature_config != cfg.to_dict():
+    if FeatureConfig.from_dict(manifest.feature_config) != cfg:
         raise CacheError(f"cache {folder}: manifest feature config differs from its key")
     return manifest

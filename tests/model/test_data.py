@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,8 @@ import torch
 
 from artemis.core.config import FeatureConfig
 from artemis.model.config import demo_config
+from artemis.model.data import cache_cli
+from artemis.model.data.cache import CacheBuildConfig, build_cache, compute_entry
 from artemis.model.data.dataset import (
     CachedDataset,
     ResumableDistributedSampler,
@@ -153,3 +156,61 @@ def test_loader_refuses_a_split_smaller_than_a_batch(tmp_path: Path) -> None:
     write_random_cache(tmp_path, "train", CFG, 3)
     with pytest.raises(ValueError, match="fewer than one batch"):
         make_loader(CachedDataset(tmp_path, "train", CFG), 3, rank=0, world_size=2)
+
+
+def _with_sensors(fixture: Path, dest: Path) -> Path:
+    """A copy of navsim-micro plus small camera JPEGs and LiDAR PCDs at every cached frame."""
+    from PIL import Image
+
+    from artemis.world.navsim.pcd import write_pcd
+    from artemis.world.navsim.scene import SceneFilter, SceneLoader
+
+    shutil.copytree(fixture, dest)
+    loader = SceneLoader(dest, "mini", SceneFilter(**CacheBuildConfig().scene_filter_kwargs()))
+    rng = np.random.default_rng(0)
+    for token in loader.tokens:
+        scene = loader.get_scene(token)
+        i = scene.current_index
+        for name in CFG.camera.cameras:
+            path = scene.camera_path(i, name)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            Image.fromarray(rng.integers(0, 255, (108, 192, 3), dtype=np.uint8)).save(path)
+        points = rng.uniform(-30, 30, (6, 500)).astype(np.float32)
+        scene.lidar_path(i).parent.mkdir(parents=True, exist_ok=True)
+        write_pcd(scene.lidar_path(i), points)
+    return dest
+
+
+def test_build_is_parallel_resumable_and_matches_the_feature_code(
+    navsim_micro: Path, tmp_path: Path
+) -> None:
+    from artemis.world.navsim.scene import SceneFilter, SceneLoader
+
+    data = _with_sensors(navsim_micro, tmp_path / "data")
+    out = tmp_path / "cache"
+    first = build_cache(data, "mini", CFG, out, CacheBuildConfig(workers=2, progress=False))
+    assert first.ok and first.written == first.total >= 2 and first.skipped == 0
+    ds = CachedDataset(out, "mini", CFG)
+    assert len(ds) == first.total
+    loader = SceneLoader(data, "mini", SceneFilter(**CacheBuildConfig().scene_filter_kwargs()))
+    expected = compute_entry(loader.get_scene(ds.tokens[0]), CFG)
+    for key, value in expected.items():
+        np.testing.assert_array_equal(ds[0][key].numpy(), value)
+
+    (first.folder / Manifest.load(first.folder).splits["mini"].entries[ds.tokens[0]]).unlink()
+    again = build_cache(data, "mini", CFG, out, CacheBuildConfig(workers=1, progress=False))
+    assert (again.written, again.skipped) == (1, first.total - 1)
+    assert len(CachedDataset(out, "mini", CFG)) == first.total
+
+
+def test_failed_scenes_are_named_and_leave_the_split_incomplete(
+    navsim_micro: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    args = ["--data", str(navsim_micro), "--split", "mini", "--config", "demo"]
+    args += ["--out", str(tmp_path), "--workers", "1", "--no-progress"]
+    assert cache_cli.main(args) == 1
+    err = capsys.readouterr().err
+    assert "CAM_L0" in err and "image not found" in err
+    with pytest.raises(CacheError, match="incomplete"):
+        CachedDataset(tmp_path, "mini", CFG)
+    assert cache_cli.main([*args[:-3], "--workers", "0"]) == 2
