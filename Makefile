@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: install demo serve test lint format clean
+.PHONY: install demo serve test lint format clean demo-bundle bench-dispatch
 
 $(STAMP): pyproject.toml setup.py clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -37,3 +37,11 @@ test: lint
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+
+# Rebuild bundles/artemis-demo from scratch: data -> cache -> train -> export -> evaluate.
+demo-bundle: $(STAMP)
+	BIN=$(BIN) scripts/regenerate_demo_bundle.sh
+
+# Training samples/s of the three MoE dispatch modes (writes bench/results/dispatch.json).
+bench-dispatch: $(STAMP)
+	$(BIN)/python bench/bench_dispatch.py
