@@ -1,0 +1,132 @@
+"""The expert ego driver: a route through the network, a lane plan with lane changes.
+
+The route is a shortest roadblock/connector sequence from an approach to a random exit. The
+lane plan starts in a random lane; where the next connector leaves from another lane (left
+turns from the leftmost, right turns from the rightmost) the ego changes lane on the approach,
+and with ``lane_change_share`` it changes lane voluntarily on a multi-lane exit road. A lane
+change blends two parallel lane centrelines vertex by vertex with a smoothstep, so the path
+stays C¹. The ego then drives the path with the same IDM, signal and yield logic as traffic
+(``traffic.py``), but yields to every vehicle due on a conflicting connector.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic.config import EgoConfig
+from artemis.world.synthetic.roads import Network, route_groups
+from artemis.world.synthetic.traffic import Follower
+
+
+@dataclass
+class EgoPlan:
+    """The ego's route (roadblock ids, driving order) and its path from the start pose."""
+
+    route: list[int]
+    path: np.ndarray
+    lane_at: np.ndarray
+    lane_changes: int
+
+
+def _approach_and_exit(net: Network, rng: np.random.Generator) -> tuple[int, int]:
+    roadblocks = sorted(g.id for g in net.groups.values() if g.kind == "roadblock")
+    junctions = {n.id for n in net.nodes.values() if n.intersection is not None}
+    starts = [
+        g
+        for g in roadblocks
+        if net.groups[g].end_node in junctions
+        and net.nodes[net.groups[g].start_node].kind == "terminal"
+    ]
+    if not starts:
+        g = roadblocks[int(rng.integers(len(roadblocks)))]
+        return g, g
+    exits = [g for g in roadblocks if net.nodes[net.groups[g].end_node].kind == "terminal"]
+    for _ in range(20):
+        start = starts[int(rng.integers(len(starts)))]
+        goals = [g for g in exits if net.groups[g].road != net.groups[start].road]
+        goal = goals[int(rng.integers(len(goals)))]
+        try:
+            route_groups(net, start, goal)
+            return start, goal
+        except ValueError:
+            continue
+    raise ValueError(f"no drivable route in the {net.layout} network")
+
+
+def plan_ego(net: Network, cfg: EgoConfig, rng: np.random.Generator) -> EgoPlan:
+    """Choose a route and build the ego path from a random start before the junction."""
+    start, goal = _approach_and_exit(net, rng)
+    route = route_groups(net, start, goal)
+    first = net.groups[start]
+    lane = first.lanes[int(rng.integers(len(first.lanes)))]
+    n_first = len(net.lanes[lane].centerline)
+    if len(route) == 1:
+        i0 = int(rng.uniform(0.05, 0.35) * n_first)
+    else:
+        i0 = max(n_first - 1 - int(rng.uniform(40, 110)), 0)
+    pieces: list[tuple[np.ndarray, np.ndarray]] = []
+    changes = 0
+    for k, gid in enumerate(route):
+        group = net.groups[gid]
+        lo = i0 if k == 0 else 0
+        if group.kind == "connector":
+            options = sorted(c for c in group.lanes if net.lanes[c].predecessors[0] == lane)
+            conn = options[int(rng.integers(len(options)))]
+            c = net.lanes[conn].centerline[1:]
+            pieces.append((c, np.full(len(c), conn)))
+            lane = net.lanes[conn].successors[0]
+            continue
+        target = lane
+        nxt = net.groups[route[k + 1]] if k + 1 < len(route) else None
+        if nxt is not None:
+            preds = sorted({net.lanes[c].predecessors[0] for c in nxt.lanes})
+            if lane not in preds:
+                target = min(preds, key=lambda p: abs(net.lanes[p].index - net.lanes[lane].index))
+        elif len(group.lanes) > 1 and rng.random() < cfg.lane_change_share:
+            idx = net.lanes[lane].index + (1 if net.lanes[lane].index == 0 else -1)
+            target = group.lanes[idx]
+        a = net.lanes[lane].centerline
+        if target != lane:
+            b = net.lanes[target].centerline
+            span = int(rng.uniform(*cfg.lane_change_length))
+            room = len(a) - 1 - lo - 12
+            span = min(span, max(room - 6, 8))
+            i1 = lo + 4 + int(rng.integers(0, max(room - span - 4, 1)))
+            w = np.clip((np.arange(len(a)) - i1) / span, 0.0, 1.0)
+            w = w * w * (3 - 2 * w)
+            pts = (1 - w)[:, None] * a + w[:, None] * b
+            ids = np.where(w < 0.5, lane, target)
+            changes += 1
+            lane = target
+        else:
+            pts, ids = a, np.full(len(a), lane)
+        start_i = lo if k == 0 else 1
+        pieces.append((pts[start_i:], ids[start_i:]))
+    path = np.concatenate([p for p, _ in pieces])
+    lane_at = np.concatenate([i for _, i in pieces])
+    return EgoPlan(route, path, lane_at.astype(np.int64), changes)
+
+
+def make_ego(
+    plan: EgoPlan, cfg: EgoConfig, speed_limit: float, rng: np.random.Generator
+) -> Follower:
+    """The ego as a path follower: index -1, the Pacifica box, a random initial speed."""
+    ego = Follower(
+        -1,
+        plan.path,
+        plan.lane_at,
+        cfg.length,
+        cfg.width,
+        cfg.height,
+        float(rng.uniform(*cfg.desired_speed_factor)),
+    )
+    ego.v = float(rng.uniform(*cfg.initial_speed_factor)) * speed_limit
+    ego.s = 0.0
+    return ego
+
+
+def route_length(plan: EgoPlan) -> float:
+    return float(geo.arc_length(plan.path)[-1])

@@ -1,0 +1,339 @@
+"""Closed-loop simulation of one log: ego expert + traffic + pedestrians at ``sim_hz``.
+
+Keyframes are recorded at ``keyframe_hz`` (NAVSIM's 2 Hz) after a warm-up, so that traffic has
+settled when the log starts. All randomness comes from the generator passed in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic.config import WorldConfig
+from artemis.world.synthetic.ego import EgoPlan, make_ego, plan_ego
+from artemis.world.synthetic.roads import Network
+from artemis.world.synthetic.traffic import (
+    Follower,
+    Pedestrian,
+    Signals,
+    StaticObject,
+    conflict_sets,
+    idm,
+    obstacles_on_path,
+    spawn_pedestrians,
+    spawn_static,
+    spawn_traffic,
+)
+
+PEDESTRIAN_SIZE = (0.6, 0.6, 1.75)
+
+
+@dataclass
+class Agent:
+    """One annotated object at one keyframe, in global coordinates (box centre)."""
+
+    key: str
+    name: str
+    box: tuple[float, float, float, float, float, float, float]
+    velocity: tuple[float, float]
+    color: tuple[int, int, int]
+
+
+@dataclass
+class Keyframe:
+    t: float
+    ego_pose: tuple[float, float, float]
+    ego_center: tuple[float, float, float]
+    ego_s: float
+    speed: float
+    accel: float
+    lateral_accel: float
+    yaw_rate: float
+    agents: list[Agent]
+    lights: list[tuple[int, bool]]
+
+
+@dataclass
+class SimResult:
+    net: Network
+    plan: EgoPlan
+    keyframes: list[Keyframe]
+    scenery: list[StaticObject] = field(default_factory=list)
+
+
+def spawn_buildings(
+    net: Network, rng: np.random.Generator, per_100m: tuple[float, float]
+) -> list[StaticObject]:
+    """Box buildings behind the walkways, clear of every road, walkway and car park."""
+    import shapely
+
+    blocked = shapely.union_all(
+        list(net.road_segments.values())
+        + list(net.walkways.values())
+        + list(net.intersections.values())
+        + list(net.carparks.values())
+    ).buffer(2.0)
+    out: list[StaticObject] = []
+    for path in net.walk_paths:
+        s_tab = geo.arc_length(path)
+        n = int(rng.uniform(*per_100m) * s_tab[-1] / 100.0)
+        for s in np.sort(rng.uniform(15.0, max(s_tab[-1] - 5.0, 16.0), size=n)):
+            depth, length, height = rng.uniform(8, 16), rng.uniform(8, 22), rng.uniform(5, 28)
+            p = geo.interpolate(path, s_tab, s)
+            h = float(np.interp(s, s_tab, np.unwrap(geo.headings(path))))
+            i = min(int(np.searchsorted(s_tab, s)), len(path) - 1)
+            side = 1.0 if i % 2 == 0 else -1.0
+            for sign in (side, -side):
+                c = p + sign * (depth / 2 + 4.0) * np.array([-np.sin(h), np.cos(h)])
+                from artemis.world.synthetic.traffic import _footprint
+
+                fp = _footprint(float(c[0]), float(c[1]), h, float(length), float(depth))
+                if not fp.intersects(blocked) and not any(
+                    fp.intersects(_footprint(o.x, o.y, o.yaw, o.length, o.width)) for o in out
+                ):
+                    tone = rng.uniform(0.55, 1.0)
+                    base = np.array(
+                        [(190, 170, 150), (160, 160, 170), (200, 190, 170), (140, 120, 110)][
+                            int(rng.integers(4))
+                        ]
+                    )
+                    color = tuple(int(v) for v in base * tone)
+                    out.append(
+                        StaticObject(
+                            "building",
+                            float(c[0]),
+                            float(c[1]),
+                            h,
+                            float(length),
+                            float(depth),
+                            float(height),
+                            color,
+                        )
+                    )
+                    break
+    return out
+
+
+def simulate_log(
+    net: Network, cfg: WorldConfig, n_frames: int, rng: np.random.Generator
+) -> SimResult:
+    """Run the world and return the keyframes (2 Hz) of one log."""
+    tc, ec = cfg.traffic, cfg.ego
+    plan = plan_ego(net, ec, rng)
+    limit0 = net.lanes[int(plan.lane_at[0])].speed_limit
+    ego = make_ego(plan, ec, limit0, rng)
+    duration = (n_frames - 1) / cfg.keyframe_hz + cfg.warmup_s
+    traffic = spawn_traffic(
+        net, tc, rng, 0, plan.path[:40], plan.path, path_length=25.0 * duration + 100.0
+    )
+    peds = spawn_pedestrians(net, tc, rng)
+    statics = spawn_static(net, tc, rng)
+    scenery = spawn_buildings(net, rng, tc.buildings_per_100m)
+    signals = Signals(net, tc, rng)
+    conflicts = conflict_sets(net)
+    vehicles = [ego, *traffic]
+    entries = {f.index: f.connector_entries(net) for f in vehicles}
+    limits = {
+        f.index: np.array([net.lanes[int(lid)].speed_limit for lid in f.lane_at]) for f in vehicles
+    }
+    curve_v = {
+        f.index: np.sqrt(tc.max_lateral_accel / np.maximum(np.abs(f.kappa_at), 1e-4))
+        for f in vehicles
+    }
+    dt = 1.0 / cfg.sim_hz
+    warm = round(cfg.warmup_s * cfg.sim_hz)
+    n_steps = warm + (n_frames - 1) * cfg.steps_per_frame + 1
+    static_rows = np.array([[o.x, o.y, o.yaw, 0.0, o.length, o.width] for o in statics]).reshape(
+        -1, 6
+    )
+    keyframes: list[Keyframe] = []
+    for step in range(n_steps):
+        t = (step - warm) * dt
+        alive = [f for f in vehicles if f.alive]
+        rows = np.array([[*f.pose(), f.v, f.length, f.width] for f in alive])
+        ped_rows = np.array(
+            [[*p.pose(), p.v, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1]] for p in peds]
+        ).reshape(-1, 6)
+        occupied: dict[int, set[int]] = {}
+        for f in alive:
+            for ds in (-f.length / 2, 0.0, f.length / 2):
+                lid = f.lane_index(f.s + ds)
+                if net.lanes[lid].kind == "connector":
+                    occupied.setdefault(lid, set()).add(f.index)
+        if step >= warm and (step - warm) % cfg.steps_per_frame == 0:
+            keyframes.append(
+                _keyframe(
+                    t,
+                    ego,
+                    alive,
+                    peds,
+                    statics,
+                    signals,
+                    tc.annotation_range_m,
+                    ec.rear_axle_to_center,
+                )
+            )
+        accel = {}
+        for k, f in enumerate(alive):
+            others = np.concatenate([np.delete(rows, k, axis=0), ped_rows, static_rows])
+            obs = obstacles_on_path(f, others, tc.lookahead_m, tc.lateral_leader_margin)
+            stop = _stop_point(
+                f,
+                t,
+                entries,
+                occupied,
+                conflicts,
+                signals,
+                alive,
+                ec.comfortable_decel,
+                tc.conflict_horizon_s,
+            )
+            if stop is not None:
+                obs.append((stop, 0.0))
+            end_gap = f.s_table[-1] - f.s - f.length / 2
+            if f is ego and end_gap < tc.lookahead_m:
+                obs.append((end_gap, 0.0))
+            lo = int(np.searchsorted(f.s_table, f.s))
+            hi = int(np.searchsorted(f.s_table, f.s + max(f.v * 3.0, 12.0))) + 1
+            v0 = (
+                float(
+                    np.min(
+                        np.minimum(
+                            limits[f.index][lo:hi] * f.desired_factor, curve_v[f.index][lo:hi]
+                        )
+                    )
+                )
+                if hi > lo
+                else 1.0
+            )
+            a = idm(f.v, v0, np.inf, 0.0, tc)
+            for gap, vl in obs:
+                a = min(a, idm(f.v, v0, gap, f.v - vl, tc))
+            accel[f.index] = float(np.clip(a, -tc.idm_max_decel, tc.idm_accel))
+        for f in alive:
+            f.a = accel[f.index]
+            f.v = max(0.0, f.v + f.a * dt)
+            f.s += f.v * dt
+            if f is not ego and f.s > f.s_table[-1] - 1.0:
+                f.alive = False
+        ego.s = min(ego.s, float(ego.s_table[-1]))
+        _step_pedestrians(peds, ego, t, dt)
+    return SimResult(net, plan, keyframes, scenery)
+
+
+def _stop_point(
+    f: Follower,
+    t: float,
+    entries: dict,
+    occupied: dict,
+    conflicts: dict,
+    signals: Signals,
+    alive: list[Follower],
+    comfort: float,
+    horizon: float,
+) -> float | None:
+    """Gap to the first connector entry where ``f`` must stop (signal or yield), if any."""
+    front = f.s + f.length / 2
+    for s_c, c in entries[f.index]:
+        if s_c < front - 0.2:
+            continue
+        dist = s_c - front
+        if dist > 45.0:
+            return None
+        state = signals.state(c, t)
+        if state == "red" or (state == "amber" and f.v**2 / (2 * max(dist, 0.1)) < comfort):
+            return dist - 0.5
+        conf = conflicts.get(c, set())
+        if any(occupied.get(c2, set()) - {f.index} for c2 in conf):
+            return dist - 0.5
+        for g in alive:
+            if g is f or g.v < 1.0 or not (f.index == -1 or (g.index != -1 and g.index < f.index)):
+                continue
+            g_front = g.s + g.length / 2
+            for s_g, c2 in entries[g.index]:
+                if c2 in conf and s_g > g_front and (s_g - g_front) / g.v < horizon:
+                    return dist - 0.5
+        return None
+    return None
+
+
+def _step_pedestrians(peds: list[Pedestrian], ego: Follower, t: float, dt: float) -> None:
+    ex, ey, _ = ego.pose()
+    for p in peds:
+        if p.crossing and p.s == 0.0:
+            mid = p.path.mean(axis=0)
+            if t < p.start_time or (np.hypot(mid[0] - ex, mid[1] - ey) < 30.0 and ego.v > 1.0):
+                p.v = 0.0
+                continue
+        p.v = p.speed if p.s < p.s_table[-1] else 0.0
+        p.s = min(p.s + p.v * dt, float(p.s_table[-1]))
+        if p.crossing and p.s == 0.0:
+            p.s = 1e-6
+
+
+def _keyframe(
+    t: float,
+    ego: Follower,
+    vehicles: list[Follower],
+    peds: list[Pedestrian],
+    statics: list[StaticObject],
+    signals: Signals,
+    rng_m: float,
+    rear: float,
+) -> Keyframe:
+    cx, cy, h = ego.pose()
+    rear_pose = (cx - rear * np.cos(h), cy - rear * np.sin(h), h)
+    agents: list[Agent] = []
+    for f in vehicles:
+        if f is ego:
+            continue
+        x, y, fh = f.pose()
+        if np.hypot(x - cx, y - cy) < rng_m:
+            agents.append(
+                Agent(
+                    f"veh{f.index}",
+                    "vehicle",
+                    (x, y, f.height / 2, f.length, f.width, f.height, fh),
+                    (f.v * np.cos(fh), f.v * np.sin(fh)),
+                    f.color,
+                )
+            )
+    for k, p in enumerate(peds):
+        x, y, ph = p.pose()
+        if np.hypot(x - cx, y - cy) < rng_m:
+            pl, pw, hh = PEDESTRIAN_SIZE
+            agents.append(
+                Agent(
+                    f"ped{k}",
+                    "pedestrian",
+                    (x, y, hh / 2, pl, pw, hh, ph),
+                    (p.v * np.cos(ph), p.v * np.sin(ph)),
+                    (60, 70, 140),
+                )
+            )
+    for k, o in enumerate(statics):
+        if np.hypot(o.x - cx, o.y - cy) < rng_m:
+            agents.append(
+                Agent(
+                    f"obj{k}",
+                    o.name,
+                    (o.x, o.y, o.height / 2, o.length, o.width, o.height, o.yaw),
+                    (0.0, 0.0),
+                    o.color,
+                )
+            )
+    kappa = ego.kappa()
+    return Keyframe(
+        t,
+        rear_pose,
+        (cx, cy, h),
+        ego.s,
+        ego.v,
+        ego.a,
+        ego.v**2 * kappa,
+        ego.v * kappa,
+        agents,
+        signals.lights(t),
+    )

@@ -1,0 +1,364 @@
+"""Other road users: IDM lane-following vehicles, parked cars, pedestrians, static objects.
+
+Every vehicle (the ego included, see ``ego.py``) is a :class:`Follower` on a polyline path
+made of lane and connector centrelines. Longitudinal control is IDM against the most
+restrictive of: objects whose centre projects onto the path ahead within half the widths plus
+a margin (vehicles, pedestrians), red/amber stop lines, yield points and the path end.
+Yielding at a junction: a vehicle does not enter a connector while a conflicting connector
+(same junction, overlapping polygons, other predecessor) is occupied; the ego additionally
+waits for vehicles due on a conflicting connector within ``conflict_horizon_s``; traffic
+vehicles wait for lower-indexed traffic due there (a total order, so no deadlock).
+Traffic lights: two phases per signalised junction cycling green → amber → all-red.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic.config import TrafficConfig
+from artemis.world.synthetic.roads import Network
+
+WINDOW_STRIDE = 3  # project onto every 3rd path vertex (3 m): error < 1 cm at R > 90 m
+VEHICLE_SIZES = (
+    (4.5, 1.9, 1.55),
+    (4.9, 2.0, 1.8),
+    (5.4, 2.1, 2.0),
+    (4.1, 1.8, 1.5),
+    (8.0, 2.5, 3.0),
+)
+
+
+@dataclass
+class Follower:
+    """A vehicle moving along a path; ``lane_at`` gives the lane id at each path vertex."""
+
+    index: int
+    path: np.ndarray
+    lane_at: np.ndarray
+    length: float
+    width: float
+    height: float
+    desired_factor: float
+    s: float = 0.0
+    v: float = 0.0
+    a: float = 0.0
+    name: str = "vehicle"
+    alive: bool = True
+    s_table: np.ndarray = field(init=False)
+    speed_cap: np.ndarray = field(init=False)
+    heading_at: np.ndarray = field(init=False)
+    kappa_at: np.ndarray = field(init=False)
+    color: tuple[int, int, int] = (180, 180, 180)
+
+    def __post_init__(self) -> None:
+        self.s_table = geo.arc_length(self.path)
+        self.heading_at = np.unwrap(geo.headings(self.path))
+        self.kappa_at = geo.curvature(self.path)
+
+    def pose(self) -> tuple[float, float, float]:
+        x, y = geo.interpolate(self.path, self.s_table, self.s)
+        h = float(np.interp(self.s, self.s_table, self.heading_at))
+        return float(x), float(y), float(geo.wrap(h))
+
+    def kappa(self) -> float:
+        return float(np.interp(self.s, self.s_table, self.kappa_at))
+
+    def lane_index(self, s: float) -> int:
+        return int(self.lane_at[min(np.searchsorted(self.s_table, s), len(self.lane_at) - 1)])
+
+    def connector_entries(self, net: Network) -> list[tuple[float, int]]:
+        """(arc length, connector id) where each connector on the path starts."""
+        out = []
+        prev = None
+        for i, lid in enumerate(self.lane_at):
+            lid = int(lid)
+            if lid != prev and net.lanes[lid].kind == "connector":
+                out.append((float(self.s_table[i]), lid))
+            prev = lid
+        return out
+
+
+@dataclass
+class Pedestrian:
+    path: np.ndarray
+    speed: float
+    start_s: float
+    crossing: bool
+    start_time: float
+    s: float = 0.0
+    v: float = 0.0
+    s_table: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.s_table = geo.arc_length(self.path)
+        self.s = self.start_s
+
+    def pose(self) -> tuple[float, float, float]:
+        x, y = geo.interpolate(self.path, self.s_table, self.s)
+        i = min(int(np.searchsorted(self.s_table, self.s)), len(self.path) - 1)
+        d = self.path[max(i, 1)] - self.path[max(i, 1) - 1]
+        return float(x), float(y), float(np.arctan2(d[1], d[0]))
+
+
+@dataclass
+class StaticObject:
+    name: str
+    x: float
+    y: float
+    yaw: float
+    length: float
+    width: float
+    height: float
+    color: tuple[int, int, int]
+
+
+def lane_path(
+    net: Network, lane_ids: list[int], rng: np.random.Generator, max_length: float
+) -> list[int]:
+    """Extend a lane sequence by random successors until ``max_length`` or a dead end."""
+    lanes = list(lane_ids)
+    total = sum(net.lanes[lid].length for lid in lanes)
+    while total < max_length and net.lanes[lanes[-1]].successors:
+        succ = sorted(net.lanes[lanes[-1]].successors)
+        lanes.append(int(succ[int(rng.integers(len(succ)))]))
+        total += net.lanes[lanes[-1]].length
+    return lanes
+
+
+def polyline_of(net: Network, lane_ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenated centrelines and the lane id of every vertex."""
+    pts, ids = [], []
+    for k, lid in enumerate(lane_ids):
+        c = net.lanes[lid].centerline
+        c = c if k == 0 else c[1:]
+        pts.append(c)
+        ids.append(np.full(len(c), lid))
+    return np.concatenate(pts), np.concatenate(ids)
+
+
+def conflict_sets(net: Network) -> dict[int, set[int]]:
+    """Connectors that must not be entered while another connector of the set is occupied."""
+    conns = [lane for lane in net.lanes.values() if lane.kind == "connector"]
+    out: dict[int, set[int]] = {c.id: set() for c in conns}
+    for i, a in enumerate(conns):
+        for b in conns[i + 1 :]:
+            if a.node != b.node or a.predecessors == b.predecessors:
+                continue
+            if a.polygon.intersection(b.polygon).area > 0.5:
+                out[a.id].add(b.id)
+                out[b.id].add(a.id)
+    return out
+
+
+class Signals:
+    """Two-phase fixed-time plans, one per signalised node, with a random offset."""
+
+    def __init__(self, net: Network, cfg: TrafficConfig, rng: np.random.Generator) -> None:
+        self.plans: dict[int, tuple[float, float]] = {}
+        self.cfg = cfg
+        for node in sorted(net.nodes.values(), key=lambda n: n.id):
+            if node.signalized:
+                green = float(rng.uniform(*cfg.green_s))
+                cycle = 2 * (green + cfg.amber_s + cfg.all_red_s)
+                self.plans[node.id] = (green, float(rng.uniform(0, cycle)))
+        self.connectors = sorted(
+            lane.id
+            for lane in net.lanes.values()
+            if lane.kind == "connector" and lane.phase is not None
+        )
+        self.net = net
+
+    def state(self, connector: int, t: float) -> str:
+        """'green', 'amber' or 'red' for a connector ('green' when unsignalised)."""
+        lane = self.net.lanes[connector]
+        if lane.phase is None or lane.node not in self.plans:
+            return "green"
+        green, off = self.plans[lane.node]
+        half = green + self.cfg.amber_s + self.cfg.all_red_s
+        u = (t + off) % (2 * half) - lane.phase * half
+        if 0 <= u < green:
+            return "green"
+        if green <= u < green + self.cfg.amber_s:
+            return "amber"
+        return "red"
+
+    def lights(self, t: float) -> list[tuple[int, bool]]:
+        """The pickle's ``traffic_lights``: (lane_connector_id, is_red); amber is not red."""
+        return [(cid, self.state(cid, t) == "red") for cid in self.connectors]
+
+
+def spawn_traffic(
+    net: Network,
+    cfg: TrafficConfig,
+    rng: np.random.Generator,
+    first_index: int,
+    avoid: np.ndarray,
+    route: np.ndarray,
+    path_length: float,
+) -> list[Follower]:
+    """Vehicles on every lane at a random density, at least 12 m apart, near the ego route."""
+    vehicles: list[Follower] = []
+    for lane in sorted(net.lanes.values(), key=lambda la: la.id):
+        if lane.kind != "lane":
+            continue
+        density = float(rng.uniform(*cfg.vehicles_per_100m_lane)) / 100.0
+        n = int(rng.poisson(density * lane.length))
+        spots = np.sort(rng.uniform(8.0, max(lane.length - 8.0, 8.5), size=n))
+        last = -np.inf
+        for s in spots:
+            if s - last < 12.0:
+                continue
+            p = geo.interpolate(lane.centerline, geo.arc_length(lane.centerline), s)
+            if len(avoid) and np.min(np.linalg.norm(avoid - p, axis=1)) < 15.0:
+                continue
+            if np.min(np.linalg.norm(route[::5] - p, axis=1)) > cfg.spawn_radius_m:
+                continue
+            last = s
+            lanes = lane_path(net, [lane.id], rng, path_length + s)
+            path, ids = polyline_of(net, lanes)
+            size = VEHICLE_SIZES[
+                int(rng.choice(len(VEHICLE_SIZES), p=[0.4, 0.25, 0.15, 0.15, 0.05]))
+            ]
+            f = Follower(
+                first_index + len(vehicles),
+                path,
+                ids,
+                *size,
+                float(rng.uniform(*cfg.desired_speed_factor)),
+            )
+            f.s = float(s)
+            f.v = float(lane.speed_limit * rng.uniform(0.5, 0.9))
+            f.color = _color(rng)
+            vehicles.append(f)
+    return vehicles
+
+
+def _color(rng: np.random.Generator) -> tuple[int, int, int]:
+    palette = (
+        (200, 200, 205),
+        (30, 30, 35),
+        (150, 20, 25),
+        (20, 50, 130),
+        (230, 230, 230),
+        (90, 95, 100),
+        (170, 140, 40),
+        (40, 100, 60),
+    )
+    c = np.array(palette[int(rng.integers(len(palette)))], float) * rng.uniform(0.85, 1.1)
+    return tuple(int(v) for v in np.clip(c, 0, 255))
+
+
+def spawn_pedestrians(
+    net: Network, cfg: TrafficConfig, rng: np.random.Generator
+) -> list[Pedestrian]:
+    peds: list[Pedestrian] = []
+    n = int(rng.integers(cfg.pedestrians[0], cfg.pedestrians[1] + 1))
+    for _ in range(n):
+        if net.crosswalk_paths and rng.random() < cfg.crossing_share:
+            path = net.crosswalk_paths[int(rng.integers(len(net.crosswalk_paths)))]
+            path = path if rng.random() < 0.5 else path[::-1].copy()
+            peds.append(
+                Pedestrian(
+                    path,
+                    float(rng.uniform(*cfg.pedestrian_speed)),
+                    0.0,
+                    True,
+                    float(rng.uniform(0, 12)),
+                )
+            )
+        elif net.walk_paths:
+            path = net.walk_paths[int(rng.integers(len(net.walk_paths)))]
+            path = path if rng.random() < 0.5 else path[::-1].copy()
+            s0 = float(rng.uniform(0, geo.arc_length(path)[-1]))
+            peds.append(Pedestrian(path, float(rng.uniform(*cfg.pedestrian_speed)), s0, False, 0.0))
+    return peds
+
+
+def spawn_static(net: Network, cfg: TrafficConfig, rng: np.random.Generator) -> list[StaticObject]:
+    """Parked cars in car parks; cones, barriers and signs on the outer half of walkways."""
+    out: list[StaticObject] = []
+    for poly in net.carparks.values():
+        minx, miny, maxx, maxy = poly.bounds
+        n = int(rng.integers(cfg.parked_cars[0], cfg.parked_cars[1] + 1))
+        ring = np.asarray(poly.exterior.coords)
+        yaw = float(np.arctan2(*(ring[1] - ring[0])[::-1])) + np.pi / 2
+        for _ in range(n * 3):
+            if sum(o.name == "vehicle" for o in out) >= n:
+                break
+            x, y = rng.uniform(minx, maxx), rng.uniform(miny, maxy)
+            box = _footprint(x, y, yaw, 4.7, 2.0)
+            if poly.contains(box) and not any(
+                _footprint(o.x, o.y, o.yaw, o.length, o.width).intersects(box) for o in out
+            ):
+                out.append(
+                    StaticObject("vehicle", float(x), float(y), yaw, 4.7, 2.0, 1.6, _color(rng))
+                )
+    kinds = (
+        ("traffic_cone", 0.4, 0.4, 0.8, (240, 110, 20)),
+        ("barrier", 1.8, 0.5, 1.0, (235, 235, 230)),
+        ("czone_sign", 0.6, 0.3, 1.6, (250, 150, 30)),
+        ("generic_object", 0.8, 0.8, 0.9, (110, 90, 70)),
+    )
+    n = int(rng.integers(cfg.static_objects[0], cfg.static_objects[1] + 1))
+    for _ in range(n):
+        if not net.walk_paths:
+            break
+        k = int(rng.integers(len(net.walk_paths)))
+        path, kerb = net.walk_paths[k], net.kerbs[k]
+        s_tab = geo.arc_length(path)
+        s = float(rng.uniform(0.2, 0.8) * s_tab[-1])
+        p_walk = geo.interpolate(path, s_tab, s)
+        p_kerb = geo.interpolate(kerb, geo.arc_length(kerb), s)
+        p = p_kerb + 1.5 * (p_walk - p_kerb)
+        h = float(np.interp(s, s_tab, np.unwrap(geo.headings(path))))
+        name, length, width, height, color = kinds[int(rng.integers(len(kinds)))]
+        out.append(StaticObject(name, float(p[0]), float(p[1]), h, length, width, height, color))
+    return out
+
+
+def _footprint(x: float, y: float, yaw: float, length: float, width: float) -> Polygon:
+    c, s = np.cos(yaw), np.sin(yaw)
+    corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * [length / 2, width / 2]
+    return Polygon(corners @ np.array([[c, s], [-s, c]]) + [x, y])
+
+
+def idm(v: float, v0: float, gap: float, dv: float, cfg: TrafficConfig) -> float:
+    """Intelligent Driver Model acceleration; ``gap`` = inf for a free road."""
+    free = 1.0 - (v / max(v0, 0.1)) ** cfg.idm_delta
+    if not np.isfinite(gap):
+        return cfg.idm_accel * free
+    s_star = cfg.idm_min_gap + max(
+        0.0, v * cfg.idm_time_headway + v * dv / (2 * np.sqrt(cfg.idm_accel * cfg.idm_decel))
+    )
+    return cfg.idm_accel * (free - (s_star / max(gap, 0.1)) ** 2)
+
+
+def obstacles_on_path(
+    f: Follower, others: np.ndarray, lookahead: float, margin: float
+) -> list[tuple[float, float]]:
+    """(gap, speed along my path) of objects ahead on my path. ``others``: [M, 6] x y h v l w."""
+    if not len(others):
+        return []
+    lo = int(np.searchsorted(f.s_table, f.s))
+    hi = int(np.searchsorted(f.s_table, f.s + lookahead)) + 1
+    window = f.path[max(lo - 1, 0) : hi + 1 : WINDOW_STRIDE]
+    s_win = f.s_table[max(lo - 1, 0) : hi + 1 : WINDOW_STRIDE]
+    if len(window) < 2:
+        return []
+    near = np.linalg.norm(others[:, :2] - window[len(window) // 2], axis=1) < lookahead
+    cand = others[near]
+    if not len(cand):
+        return []
+    s, lat = geo.project(window, s_win, cand[:, :2])
+    my_h = np.interp(s, f.s_table, f.heading_at)
+    dh = cand[:, 2] - my_h
+    half_along = 0.5 * (np.abs(np.cos(dh)) * cand[:, 4] + np.abs(np.sin(dh)) * cand[:, 5])
+    half_across = 0.5 * (np.abs(np.sin(dh)) * cand[:, 4] + np.abs(np.cos(dh)) * cand[:, 5])
+    ok = (s > f.s) & (np.abs(lat) < f.width / 2 + half_across + margin) & (s < s_win[-1] - 1e-6)
+    gaps = s[ok] - f.s - f.length / 2 - half_along[ok]
+    speeds = np.maximum(cand[ok, 3] * np.cos(dh[ok]), 0.0)
+    return list(zip(gaps.tolist(), speeds.tolist()))
