@@ -8,11 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from artemis.world.navsim.logs import list_logs, load_log
+from artemis.world.navsim.scene import SceneFilter, SceneLoader
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.map_view import open_map
 from artemis.world.scoring.metric_cache import build_metric_cache
-from artemis.world.scoring.pdm_score import EPDMS_COLUMNS, epdms, extended_comfort, score_trajectory
+from artemis.world.scoring.pdm_score import EPDMS_COLUMNS, finalize_rows, score_trajectory
 
 TOL = 1e-3
 
@@ -20,13 +19,8 @@ TOL = 1e-3
 @pytest.fixture(scope="module")
 def caches(navsim_micro):
     cfg = ScoringConfig()
-    out = []
-    for log in list_logs(navsim_micro, "mini"):
-        frames = load_log(log)
-        for start in range(len(frames) - 14 + 1):
-            window = frames[start : start + 14]
-            view = open_map(str(navsim_micro / "maps"), window[3]["map_location"])
-            out.append(build_metric_cache(window, view, cfg))
+    loader = SceneLoader(navsim_micro, "mini", SceneFilter(4, 10, frame_interval=1))
+    out = [build_metric_cache(loader.get_scene(t), cfg) for t in loader.tokens]
     return cfg, out
 
 
@@ -36,10 +30,7 @@ def _score(cfg, caches, planner):
         row = score_trajectory(cache, planner(cache), cfg)
         row.update(token=cache.token, log_name=cache.log_name, start_time_s=cache.start_time_s)
         rows.append(row)
-    ec = extended_comfort(rows, cfg)
-    for row in rows:
-        row["two_frame_extended_comfort"] = ec.get(row["token"], math.nan)
-        row["score"] = epdms(row, cfg)
+    finalize_rows(rows, cfg)
     return {r["token"]: r for r in rows}
 
 

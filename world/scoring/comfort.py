@@ -16,15 +16,17 @@ def _acceleration(
     if coordinate == "magnitude":
         signal = np.hypot(states[..., AX], states[..., AY])
     else:
-        signal = center_states(states, vehicle)[..., AX if coordinate == "x" else AY]
-    filtered = savgol_filter(
-        signal, polyorder=2, window_length=min(cfg.accel_window, n_time), axis=-1
-    )
+        source = center_states(states, vehicle) if cfg.shift_to_center else states
+        signal = source[..., AX if coordinate == "x" else AY]
+    window = n_time if cfg.accel_window is None else min(cfg.accel_window, n_time)
+    filtered = savgol_filter(signal, polyorder=2, window_length=window, axis=-1)
     return np.round(filtered, cfg.decimals)
 
 
-def _derivative(signal: np.ndarray, dt: float, window: int, poly: int, deriv: int) -> np.ndarray:
-    window = min(window, signal.shape[-1])
+def _derivative(
+    signal: np.ndarray, dt: float, window: int | None, poly: int, deriv: int
+) -> np.ndarray:
+    window = signal.shape[-1] if window is None else min(window, signal.shape[-1])
     if poly >= window:
         raise ValueError(f"polyorder {poly} must be below the window {window}")
     return savgol_filter(

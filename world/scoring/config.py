@@ -55,7 +55,11 @@ class SimulationConfig:
 
 @dataclass(frozen=True)
 class ComfortConfig:
-    """Strict comfort bounds and the two-frame extended-comfort RMS limits."""
+    """Strict comfort bounds and the two-frame extended-comfort RMS limits.
+
+    Defaults are navsim v2 (HEAD): acceleration window 8 and jerk window 15 on centre-shifted
+    accelerations. ``None`` windows span the whole signal; :data:`PDMS_V1_COMFORT` is v1.1's.
+    """
 
     max_abs_mag_jerk: float = 8.37
     max_abs_lat_accel: float = 4.89
@@ -64,14 +68,20 @@ class ComfortConfig:
     max_abs_yaw_accel: float = 1.93
     max_abs_lon_jerk: float = 4.13
     max_abs_yaw_rate: float = 0.95
-    accel_window: int = 8
-    jerk_window: int = 15
+    accel_window: int | None = 8
+    jerk_window: int | None = 15
+    shift_to_center: bool = True
     yaw_window: int = 5  # the devkit never forwards window_length to the yaw filters
     decimals: int = 8
     ec_acceleration: float = 0.7
     ec_jerk: float = 0.5
     ec_yaw_rate: float = 0.1
     ec_yaw_accel: float = 0.1
+
+
+# navsim v1.1 (PDMS): SG windows span the whole 41-state signal, rear-axle accelerations
+# (reference/navsim.md §4.2); the yaw windows stay 5 in both versions.
+PDMS_V1_COMFORT = ComfortConfig(accel_window=None, jerk_window=None, shift_to_center=False)
 
 
 @dataclass(frozen=True)
@@ -125,6 +135,8 @@ class ScoringConfig:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
     comfort: ComfortConfig = field(default_factory=ComfortConfig)
+    # Comfort C of PDMS v1.1; set to ``ComfortConfig()`` to score C with the v2 filters.
+    pdms_comfort: ComfortConfig = PDMS_V1_COMFORT
     metrics: MetricConfig = field(default_factory=MetricConfig)
     pdm_closed: PDMClosedConfig = field(default_factory=PDMClosedConfig)
     trajectory_poses: int = 8

@@ -6,6 +6,7 @@ has a frame per step, the centerline is PDM-Closed's path. Values are per propos
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +54,9 @@ class ScoreContext:
     drivable_map: DrivableMap
     history_states: np.ndarray | None = None  # [H, 11] human past for history comfort
 
+    def without_history(self) -> ScoreContext:
+        return dataclasses.replace(self, history_states=None)
+
 
 class PDMScorer:
     """Computes NC, DAC, DDC, TLC, EP, TTC, LK, HC (and comfort C) for a batch."""
@@ -77,9 +81,11 @@ class PDMScorer:
         out["lane_keeping"] = self._lane_keeping()
         out["history_comfort"] = self._history_comfort()
         dt = self.cfg.simulation.interval_length
-        out["comfort"] = is_comfortable(states, dt, self.cfg.comfort, self.cfg.vehicle)
+        out["comfort"] = is_comfortable(states, dt, self.cfg.pdms_comfort, self.cfg.vehicle)
         multi = np.prod([out[k] for k in MULTIPLICATIVE], axis=0)
         out["ego_progress"] = normalized_progress(out["progress_raw"], multi, self.cfg)
+        v1_multi = out["no_at_fault_collisions"] * out["drivable_area_compliance"]
+        out["ego_progress_v1"] = normalized_progress_v1(out["progress_raw"], v1_multi, self.cfg)
         w = self.cfg.metrics.epdms_weights
         weighted = (
             w[0] * out["ego_progress"]
@@ -268,3 +274,14 @@ def normalized_progress(
     if best > cfg.metrics.progress_distance_threshold:
         return np.clip(raw / best, 0.0, 1.0)
     return np.ones_like(raw)
+
+
+def normalized_progress_v1(
+    raw: np.ndarray, multiplicative: np.ndarray, cfg: ScoringConfig
+) -> np.ndarray:
+    """EP (v1.1): raw·m / max(raw·m) when that max > 5 m, else 1; 0 wherever m (NC·DAC) is 0."""
+    weighted = raw * multiplicative
+    best = float(np.max(weighted))
+    if best > cfg.metrics.progress_distance_threshold:
+        return weighted / best
+    return np.where(multiplicative == 0.0, 0.0, 1.0)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 from typing import Any
@@ -11,77 +10,52 @@ import numpy as np
 
 from artemis.world.scoring.comfort import two_frame_extended_comfort
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.geometry import HEADING, X, Y, to_global
-from artemis.world.scoring.metric_cache import MetricCache
+from artemis.world.scoring.metric_cache import FILTERED, MetricCache, human_metrics
 from artemis.world.scoring.metrics import MULTIPLICATIVE, PDMScorer
-from artemis.world.scoring.simulation import interpolate_poses, poses_to_states, simulate
+from artemis.world.scoring.simulation import poses_to_states, simulate
+from artemis.world.scoring.trajectory import check_poses, reference_states
 
-FILTERED = (
-    *MULTIPLICATIVE,
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-    "comfort",
-)
-EPDMS_COLUMNS = (
-    *MULTIPLICATIVE,
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-    "two_frame_extended_comfort",
-)
+EPDMS_COLUMNS = (*FILTERED, "two_frame_extended_comfort")
+# PDMS v1.1 sub-metrics (no human filter in v1.1): column -> scorer output.
+PDMS_SOURCES = {
+    "pdms_no_at_fault_collisions": "no_at_fault_collisions",
+    "pdms_drivable_area_compliance": "drivable_area_compliance",
+    "pdms_ego_progress": "ego_progress_v1",
+    "pdms_time_to_collision_within_bound": "time_to_collision_within_bound",
+    "pdms_comfort": "comfort",
+}
+PDMS_COLUMNS = tuple(PDMS_SOURCES)
 
 
-def reference_states(cache: MetricCache, local_poses: np.ndarray, cfg: ScoringConfig) -> np.ndarray:
-    """Planner poses (local, 0.5 s apart) -> [41, 11] reference states at 10 Hz from t0."""
-    n = len(local_poses)
-    times = np.arange(n + 1) * cfg.trajectory_interval
-    poses = np.concatenate(
-        [
-            cache.initial_state[[X, Y, HEADING]][None],
-            to_global(cache.initial_state[[X, Y, HEADING]], local_poses),
-        ]
-    )
-    query = np.arange(cfg.simulation.num_poses + 1) * cfg.simulation.interval_length
-    return poses_to_states(interpolate_poses(times, poses, query))
-
-
-def score_trajectory(
-    cache: MetricCache, local_poses: np.ndarray, cfg: ScoringConfig
-) -> dict[str, Any]:
-    """Sub-metrics of one trajectory [8, 3] (ego frame), with the human filter applied."""
-    local_poses = np.asarray(local_poses, dtype=np.float64)
+def score_trajectory(cache: MetricCache, local_poses: Any, cfg: ScoringConfig) -> dict[str, Any]:
+    """EPDMS sub-metrics (human filter applied) and PDMS v1.1 ones of one [8, 3] trajectory."""
+    local_poses = check_poses(local_poses, cfg, f"token {cache.token}")
     sim_cfg = cfg.simulation
     pdm_ref = poses_to_states(cache.pdm_poses[: sim_cfg.num_poses + 1])
-    agent_ref = reference_states(cache, local_poses, cfg)
+    agent_ref = reference_states(cache.initial_state, local_poses, cfg)
     states = simulate(np.stack([pdm_ref, agent_ref]), cache.initial_state, sim_cfg, cfg.vehicle)
-    scorer = PDMScorer(cfg)
-    raw = scorer.score(states, cache.context)
-    result = {k: float(raw[k][1]) for k in FILTERED}
+    raw = PDMScorer(cfg).score(states, cache.context)
+    result: dict[str, Any] = {k: float(raw[k][1]) for k in FILTERED}
     if cfg.metrics.human_penalty_filter:
-        human_ref = reference_states(cache, cache.human_future, cfg)
-        human_states = simulate(human_ref[None], cache.initial_state, sim_cfg, cfg.vehicle)
-        human_ctx = dataclasses.replace(cache.context, history_states=None)
-        human = scorer.score(human_states, human_ctx)
-        for key in FILTERED:
-            if float(human[key][0]) == 0.0:
+        for key, value in human_metrics(cache, cfg).items():
+            if value == 0.0:
                 result[key] = 1.0
+    for column, source in PDMS_SOURCES.items():
+        result[column] = float(raw[source][1])
     result["simulated_states"] = states[1]
     return result
 
 
 def pdms(row: dict[str, float], cfg: ScoringConfig) -> float:
-    """PDMS v1.1: NC·DAC·(5·TTC + 5·EP + 2·C)/12."""
+    """PDMS v1.1: NC·DAC·(5·TTC + 5·EP + 2·C)/12 from the ``pdms_*`` columns."""
     w = cfg.metrics.pdms_weights
     return (
-        row["no_at_fault_collisions"]
-        * row["drivable_area_compliance"]
+        row["pdms_no_at_fault_collisions"]
+        * row["pdms_drivable_area_compliance"]
         * (
-            w[0] * row["ego_progress"]
-            + w[1] * row["time_to_collision_within_bound"]
-            + w[2] * row["comfort"]
+            w[0] * row["pdms_ego_progress"]
+            + w[1] * row["pdms_time_to_collision_within_bound"]
+            + w[2] * row["pdms_comfort"]
         )
         / sum(w)
     )
@@ -127,3 +101,15 @@ def extended_comfort(rows: list[dict[str, Any]], cfg: ScoringConfig) -> dict[str
                     cfg.vehicle,
                 )
     return out
+
+
+def finalize_rows(rows: list[dict[str, Any]], cfg: ScoringConfig) -> None:
+    """Add EC (NaN without a predecessor), ``score`` (EPDMS) and ``pdms`` to every row in place.
+
+    Rows need ``token``, ``log_name``, ``start_time_s`` and ``simulated_states``.
+    """
+    ec = extended_comfort(rows, cfg)
+    for row in rows:
+        row["two_frame_extended_comfort"] = ec.get(row["token"], math.nan)
+        row["score"] = epdms(row, cfg)
+        row["pdms"] = pdms(row, cfg)
