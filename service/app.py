@@ -96,6 +96,7 @@ class ServiceState:
             max_samples=s.max_samples,
             max_image_pixels=s.max_image_pixels,
             digest=self.digest,
+            max_points=s.max_points,
         )
         workers = max(s.workers, s.batch_max) if s.batch_max > 1 else s.workers
         self.admission = AdmissionController(workers, s.queue_size, s.retry_after_s)

@@ -65,6 +65,7 @@ class Planner:
         max_samples: int,
         max_image_pixels: int,
         digest: str,
+        max_points: int | None = None,
     ) -> None:
         self.runtime = runtime
         self.manifest = manifest
@@ -73,6 +74,8 @@ class Planner:
         self.metrics = metrics
         self.max_samples = max_samples
         self.max_image_pixels = max_image_pixels
+        bundle_limit = self.feature_config.lidar.max_points
+        self.max_points = bundle_limit if max_points is None else min(max_points, bundle_limit)
         self.model_info = ModelInfo(name=manifest.name, version=manifest.version, digest=digest)
         self.interval_s = manifest.trajectory.interval_s
 
@@ -97,7 +100,7 @@ class Planner:
             request.cameras, self.feature_config.camera.cameras, self.max_image_pixels
         )
         points = decode_lidar(
-            request.lidar.points, request.lidar.num_fields, self.feature_config.lidar.max_points
+            request.lidar.points, request.lidar.num_fields, self.max_points
         )
         decoded = time.perf_counter()
         ego = request.ego

@@ -28,6 +28,8 @@ class ServiceSettings:
     refused at once with 503 and ``Retry-After``. ``batch_max`` > 1 turns on micro-batching
     of compatible concurrent requests (see ``bench/bench_service.py``); it is off by default
     because it only pays under concurrent load (measured in ``bench/results/service.json``).
+    ``max_points`` caps LiDAR points below the bundle's own ``lidar.max_points`` (None: the
+    bundle's limit).
     """
 
     bundle: Path | None = None
@@ -40,6 +42,7 @@ class ServiceSettings:
     max_body_bytes: int = 32 * MIB
     max_samples: int = 32
     max_image_pixels: int = 4096 * 4096
+    max_points: int | None = None
     batch_max: int = 1
     batch_wait_ms: float = 2.0
     shutdown_grace_s: float = 30.0
@@ -56,6 +59,7 @@ class ServiceSettings:
             "max_body_bytes": self.max_body_bytes >= 1,
             "max_samples": self.max_samples >= 0,
             "max_image_pixels": self.max_image_pixels >= 1,
+            "max_points": self.max_points is None or self.max_points >= 1,
             "batch_max": self.batch_max >= 1,
             "batch_wait_ms": self.batch_wait_ms >= 0,
             "shutdown_grace_s": self.shutdown_grace_s >= 0,
@@ -88,6 +92,7 @@ ENV_NAMES: dict[str, str] = {
     "max_body_bytes": "ARTEMIS_MAX_BODY_BYTES",
     "max_samples": "ARTEMIS_MAX_SAMPLES",
     "max_image_pixels": "ARTEMIS_MAX_IMAGE_PIXELS",
+    "max_points": "ARTEMIS_MAX_POINTS",
     "batch_max": "ARTEMIS_BATCH_MAX",
     "batch_wait_ms": "ARTEMIS_BATCH_WAIT_MS",
     "shutdown_grace_s": "ARTEMIS_SHUTDOWN_GRACE_S",
