@@ -1,0 +1,158 @@
+"""Torch-free planners the evaluator runs: constant velocity, human, PDM-Closed, a file.
+
+A planner maps (scene, metric cache) to 8 poses ``[x, y, heading]`` in the current ego frame,
+0.5 s apart. Planners here are picklable so scoring workers can run them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from artemis.world.navsim.scene import Scene
+from artemis.world.scoring.config import ScoringConfig
+from artemis.world.scoring.geometry import HEADING, X, Y, to_local
+from artemis.world.scoring.metric_cache import MetricCache
+from artemis.world.scoring.trajectory import TrajectoryError, check_poses
+
+
+class Planner(Protocol):
+    name: str
+
+    def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray: ...
+
+
+class ConstantVelocityPlanner:
+    """NAVSIM's ConstantVelocityAgent: current speed straight ahead, ``x = (i+1)·Δt·|v|``."""
+
+    name = "constant-velocity"
+
+    def __init__(self, cfg: ScoringConfig):
+        self.cfg = cfg
+
+    def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
+        velocity, _, _ = scene.ego_status()
+        return constant_velocity_poses(float(np.hypot(*velocity[:2])), self.cfg)
+
+
+def constant_velocity_poses(speed: float, cfg: ScoringConfig) -> np.ndarray:
+    steps = np.arange(1, cfg.trajectory_poses + 1) * cfg.trajectory_interval
+    return np.column_stack([steps * speed, np.zeros_like(steps), np.zeros_like(steps)])
+
+
+class HumanPlanner:
+    """The logged (ground-truth) future of the ego."""
+
+    name = "human"
+
+    def __init__(self, cfg: ScoringConfig):
+        self.cfg = cfg
+
+    def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
+        return scene.ego_future_trajectory(self.cfg.trajectory_poses)
+
+
+class PDMClosedPlanner:
+    """PDM-Closed's trajectory from the metric cache, subsampled to the 8 poses at 0.5 s."""
+
+    name = "pdm-closed"
+
+    def __init__(self, cfg: ScoringConfig):
+        self.cfg = cfg
+
+    def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
+        return pdm_closed_poses(cache, self.cfg)
+
+
+def pdm_closed_poses(cache: MetricCache, cfg: ScoringConfig) -> np.ndarray:
+    stride = round(cfg.trajectory_interval / cfg.simulation.interval_length)
+    idx = np.arange(1, cfg.trajectory_poses + 1) * stride
+    return to_local(cache.initial_state[[X, Y, HEADING]], cache.pdm_poses[idx])
+
+
+class TrajectoriesPlanner:
+    """Poses read from ``{token: [[x, y, heading] × 8]}`` (a JSON file or a mapping)."""
+
+    name = "trajectories"
+
+    def __init__(self, trajectories: Mapping[str, Any], cfg: ScoringConfig, source: str = "file"):
+        self.source = source
+        self.trajectories: dict[str, np.ndarray] = {}
+        errors = []
+        for token, poses in trajectories.items():
+            try:
+                self.trajectories[str(token)] = check_poses(poses, cfg, f"token {token!r}")
+            except TrajectoryError as exc:
+                errors.append(str(exc))
+        if errors:
+            shown = "; ".join(errors[:20]) + (
+                f"; … {len(errors) - 20} more" if len(errors) > 20 else ""
+            )
+            raise TrajectoryError(f"{source}: {len(errors)} malformed trajectories: {shown}")
+
+    @classmethod
+    def from_file(cls, path: Path, cfg: ScoringConfig) -> TrajectoriesPlanner:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise TrajectoryError(f"{path}: trajectories file not found") from None
+        except json.JSONDecodeError as exc:
+            raise TrajectoryError(f"{path}: not valid JSON ({exc})") from exc
+        if not isinstance(data, dict):
+            raise TrajectoryError(
+                f"{path}: expected an object {{token: [[x, y, heading] × 8]}}, "
+                f"got {type(data).__name__}"
+            )
+        return cls(data, cfg, source=str(path))
+
+    def check_tokens(self, tokens: Iterable[str]) -> list[str]:
+        """Raise naming the split tokens the file lacks; warn on (and return) the extra ones."""
+        tokens = list(tokens)
+        missing = [t for t in tokens if t not in self.trajectories]
+        if missing:
+            raise TrajectoryError(
+                f"{self.source}: no trajectory for {len(missing)} token(s) of the split: "
+                f"{missing[:20]}"
+            )
+        wanted = set(tokens)
+        extra = sorted(t for t in self.trajectories if t not in wanted)
+        if extra:
+            warnings.warn(
+                f"{self.source}: {len(extra)} token(s) are not in the evaluated split and were "
+                f"not scored: {extra[:20]}",
+                stacklevel=2,
+            )
+        return extra
+
+    def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
+        if scene.token not in self.trajectories:
+            raise TrajectoryError(f"{self.source}: no trajectory for token {scene.token!r}")
+        return self.trajectories[scene.token]
+
+
+BUILTIN = {
+    "constant-velocity": ConstantVelocityPlanner,
+    "human": HumanPlanner,
+    "pdm-closed": PDMClosedPlanner,
+}
+
+
+def builtin_planner(name: str, cfg: ScoringConfig) -> Planner:
+    if name not in BUILTIN:
+        raise ValueError(f"unknown planner {name!r}; torch-free planners are {sorted(BUILTIN)}")
+    return BUILTIN[name](cfg)
+
+
+def write_trajectories(path: Path, trajectories: Mapping[str, np.ndarray]) -> None:
+    """Write ``{token: poses}`` in the ``--trajectories`` format."""
+    data = {t: np.asarray(p, dtype=np.float64).tolist() for t, p in trajectories.items()}
+    if any(not math.isfinite(v) for poses in data.values() for pose in poses for v in pose):
+        raise TrajectoryError(f"{path}: refusing to write non-finite poses")
+    Path(path).write_text(json.dumps(data))
