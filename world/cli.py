@@ -1,0 +1,148 @@
+"""``artemis world``: generate synthetic NAVSIM-format data, or show one token of any dataset."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+GENERATE_HELP = """Generate a synthetic split in the NAVSIM/OpenScene layout: navsim_logs/<split>/*.pkl,
+sensor_blobs/<split>/<log>/{CAM_*,MergedPointCloud}, maps/ (nuPlan gpkg). --scenes is the number
+of LOGS (each 26-36 frames at 2 Hz, i.e. ~13-23 tokens with the navtrain filter)."""
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(
+            f"--image-size must look like 640x360, got {text!r}"
+        ) from exc
+    return w, h
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="artemis world", description="synthetic NAVSIM-format world")
+    sub = p.add_subparsers(dest="action", required=True)
+    g = sub.add_parser("generate", help="generate a synthetic split", description=GENERATE_HELP)
+    g.add_argument("--out", required=True, type=Path, help="data root to write")
+    g.add_argument("--split", required=True, help="split name, e.g. trainval or test")
+    g.add_argument("--scenes", required=True, type=int, help="number of logs to generate")
+    g.add_argument("--seed", required=True, type=int, help="seed (distinct per split)")
+    g.add_argument(
+        "--image-size", type=_size, default=None, help="raw camera size WxH (default 640x360)"
+    )
+    g.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    s = sub.add_parser("show", help="plot one token: cameras, LiDAR BEV, semantic BEV, trajectory")
+    s.add_argument("token")
+    s.add_argument("--data", required=True, type=Path)
+    s.add_argument("--split", required=True)
+    s.add_argument("--out", required=True, type=Path, help="PNG to write")
+    return p
+
+
+def generate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from artemis.world.synthetic.config import WorldConfig
+    from artemis.world.synthetic.generate import generate_split
+
+    cfg = WorldConfig()
+    if args.image_size:
+        cfg = cfg.with_image_size(*args.image_size)
+    bar = tqdm(total=args.scenes, desc=f"world {args.split}", unit="log")
+    tokens = 0
+    for summary in generate_split(
+        args.out, args.split, args.scenes, args.seed, cfg, workers=args.workers
+    ):
+        tokens += len(summary["tokens"])
+        bar.update(1)
+    bar.close()
+    print(f"wrote {args.scenes} logs ({tokens} frames) of split {args.split!r} to {args.out}")
+    return 0
+
+
+def show(args: argparse.Namespace) -> int:
+    """Render the 3 front cameras, the LiDAR BEV, the semantic BEV target and the GT trajectory."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from artemis.core.config import FeatureConfig
+    from artemis.core.features import lidar_bev, stitch_cameras
+    from artemis.world.navsim.scene import SceneFilter, SceneLoader
+    from artemis.world.targets import bev_semantic_target, trajectory_target
+
+    loader = SceneLoader(
+        args.data,
+        args.split,
+        SceneFilter(num_history_frames=4, num_future_frames=10, frame_interval=1),
+    )
+    if args.token not in set(loader.tokens):
+        raise ValueError(
+            f"token {args.token} is not a scene of split {args.split!r} in {args.data}"
+        )
+    scene = loader.get_scene(args.token)
+    cfg = FeatureConfig()
+    cur = scene.current_index
+    images = {name: scene.camera_image(cur, name.upper()) for name in cfg.camera.cameras}
+    stitched = stitch_cameras(images, cfg.camera)
+    bev = lidar_bev(scene.lidar_points(cur).T, cfg.lidar)[-1]
+    sem = bev_semantic_target(scene, cfg)
+    traj = trajectory_target(scene, cfg)
+    fig = plt.figure(figsize=(16, 9))
+    grid = fig.add_gridspec(2, 3, height_ratios=[1, 1.6])
+    for k, name in enumerate(cfg.camera.cameras):
+        ax = fig.add_subplot(grid[0, k])
+        ax.imshow(images[name])
+        ax.set_title(name.upper())
+        ax.axis("off")
+    ax = fig.add_subplot(grid[1, 0])
+    ax.imshow(stitched.transpose(1, 2, 0), aspect="auto")
+    ax.set_title(f"stitched {stitched.shape[2]}x{stitched.shape[1]}")
+    ax.axis("off")
+    lc = cfg.lidar
+    ax = fig.add_subplot(grid[1, 1])
+    # Rows are x (forward), columns y (left): show forward up, left to the left.
+    ax.imshow(
+        np.flipud(np.fliplr(bev)), cmap="gray", extent=(lc.max_y, lc.min_y, lc.min_x, lc.max_x)
+    )
+    ax.plot(traj[:, 1], traj[:, 0], "r.-", label="GT trajectory")
+    ax.set_xlim(lc.max_y, lc.min_y)
+    ax.set_title("LiDAR BEV (above split height)")
+    ax.set_xlabel("y [m] (left)")
+    ax.set_ylabel("x [m] (forward)")
+    tc = cfg.target
+    ax = fig.add_subplot(grid[1, 2])
+    half_w = tc.bev_width * tc.bev_pixel_size / 2
+    ax.imshow(
+        np.flipud(np.fliplr(sem)),
+        cmap="tab10",
+        vmin=0,
+        vmax=9,
+        extent=(half_w, -half_w, 0, tc.bev_height * tc.bev_pixel_size),
+    )
+    ax.plot(traj[:, 1], traj[:, 0], "w.-")
+    ax.set_xlim(half_w, -half_w)
+    ax.set_title("semantic BEV target + GT trajectory")
+    v, _, command = scene.ego_status()
+    fig.suptitle(
+        f"{scene.log_name}  token {scene.token}  v={v[0]:.1f} m/s  command={np.asarray(command).tolist()}"
+    )
+    fig.tight_layout()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=80)
+    plt.close(fig)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        return generate(args) if args.action == "generate" else show(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"artemis world {args.action}: {exc}", file=sys.stderr)
+        return 2
