@@ -10,6 +10,7 @@ and exit 0.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -19,6 +20,13 @@ from artemis.service.settings import ServiceSettings, settings_from_env
 
 EXIT_BAD_BUNDLE = 2
 EXIT_STARTUP_FAILED = 1
+
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+def _after_graceful_shutdown(signum: int, frame: object) -> None:
+    """The signal was already handled by uvicorn's graceful shutdown: nothing left to do."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -87,7 +95,14 @@ def main(argv: list[str] | None = None) -> int:
         lifespan="on",
     )
     server = uvicorn.Server(config)
-    server.run()
+    # uvicorn re-raises a caught SIGTERM/SIGINT after its graceful shutdown, under the
+    # handlers that were installed before it; these no-ops make that a clean exit 0.
+    previous = {sig: signal.signal(sig, _after_graceful_shutdown) for sig in STOP_SIGNALS}
+    try:
+        server.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if fatal or not server.started:
         reason = fatal[0] if fatal else "start-up failed (see the log above)"
         print(f"artemis serve: {reason}", file=sys.stderr)

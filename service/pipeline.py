@@ -99,9 +99,7 @@ class Planner:
         images = decode_cameras(
             request.cameras, self.feature_config.camera.cameras, self.max_image_pixels
         )
-        points = decode_lidar(
-            request.lidar.points, request.lidar.num_fields, self.max_points
-        )
+        points = decode_lidar(request.lidar.points, request.lidar.num_fields, self.max_points)
         decoded = time.perf_counter()
         ego = request.ego
         camera, lidar, status = build_features(

@@ -94,9 +94,8 @@ def test_shapes_samples_and_experts(server: ServerProcess, scene_dir: Path) -> N
     assert {len(s["weights"]) for s in plan["routing"]} == {5}
     assert {len(s["top_k"]) for s in plan["routing"]} == {2}
     assert len(plan["proposals"]) == 5 and len(plan["samples"]) == 3
-    assert (
-        post(server, plan_body(scene_dir, samples=3, seed=11)).json()["samples"] == plan["samples"]
-    )
+    same = post(server, plan_body(scene_dir, proposals=True, samples=3, seed=11)).json()
+    assert same["samples"] == plan["samples"] and same["trajectory"] == plan["trajectory"]
     after = server.get("/experts", headers=AUTH).json()["routing"]
     assert after["requests"] == before["requests"] + 2
     assert (
