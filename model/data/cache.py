@@ -69,20 +69,28 @@ class CacheSummary:
         return not self.failed
 
 
-def compute_entry(scene: Any, cfg: FeatureConfig) -> dict[str, np.ndarray]:
-    """Features and targets of one scene at its current frame, as cache arrays."""
+def compute_features(scene: Any, cfg: FeatureConfig) -> dict[str, np.ndarray]:
+    """Model inputs (camera, lidar, status) of one scene at its current frame."""
     from artemis.core import features
-    from artemis.world import targets
 
     i = scene.current_index
     images = {name: scene.camera_image(i, name) for name in cfg.camera.cameras}
     points = np.asarray(scene.lidar_points(i), dtype=np.float32)
     velocity, acceleration, command = scene.ego_status()
-    agent_states, agent_labels = targets.agent_targets(scene, cfg)
     return {
         "camera": features.stitch_cameras(images, cfg.camera),
         "lidar": features.lidar_bev(points.T, cfg.lidar),
         "status": features.ego_status(velocity, acceleration, command),
+    }
+
+
+def compute_entry(scene: Any, cfg: FeatureConfig) -> dict[str, np.ndarray]:
+    """Features and targets of one scene at its current frame, as cache arrays."""
+    from artemis.world import targets
+
+    agent_states, agent_labels = targets.agent_targets(scene, cfg)
+    return {
+        **compute_features(scene, cfg),
         "trajectory": targets.trajectory_target(scene, cfg),
         "agent_states": agent_states,
         "agent_labels": agent_labels,

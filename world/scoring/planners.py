@@ -81,8 +81,14 @@ class TrajectoriesPlanner:
 
     name = "trajectories"
 
-    def __init__(self, trajectories: Mapping[str, Any], cfg: ScoringConfig, source: str = "file"):
-        self.source = source
+    def __init__(
+        self,
+        trajectories: Mapping[str, Any],
+        cfg: ScoringConfig,
+        source: str = "file",
+        name: str = "trajectories",
+    ):
+        self.source, self.name = source, name
         self.trajectories: dict[str, np.ndarray] = {}
         errors = []
         for token, poses in trajectories.items():
