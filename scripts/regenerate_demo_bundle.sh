@@ -41,5 +41,8 @@ step "4/5 export -> $BUNDLE"
 "$BIN/artemis" export --checkpoint "$RUN/checkpoints/end_to_end.pt" --out "$BUNDLE" \
   --data "synthetic train seed $TRAIN_SEED, $TRAIN_SCENES scenes" --force
 
-step "5/5 evaluate on the held-out test split"
-"$BIN/artemis" eval --bundle "$BUNDLE" --data "$DATA" --split test
+step "5/5 evaluate on the held-out test split (and the constant-velocity baseline)"
+"$BIN/artemis" eval --bundle "$BUNDLE" --data "$DATA" --split test --out "$WORK/eval/artemis" \
+  --workers "$WORKERS" --cache "$WORK/metric-cache"
+"$BIN/artemis" eval --planner constant-velocity --data "$DATA" --split test \
+  --out "$WORK/eval/constant-velocity" --workers "$WORKERS" --cache "$WORK/metric-cache"
