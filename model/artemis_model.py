@@ -10,15 +10,16 @@ stacked along the batch).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
+from torch import Tensor, nn
+
 from artemis.model.config import ArtemisConfig
 from artemis.model.moe import default_route_mask, forced_route_mask
 from artemis.model.planner import AutoregressivePlanner, PlannerOutput
 from artemis.model.refinement import TrajectoryRefinement
 from artemis.model.transfuser import TransfuserPerception
-from torch import Tensor, nn
 
 
 def _validate(config: ArtemisConfig) -> None:
@@ -172,8 +173,11 @@ def _count(module: nn.Module | None) -> int:
 def parameter_counts(model: ArtemisModel | ArtemisConfig) -> ParameterCounts:
     """Total and active-per-step parameter counts (a config is built on the meta device)."""
     if isinstance(model, ArtemisConfig):
+        config = model.replace(
+            perception=replace(model.perception, pretrained_image_weights=None)
+        )  # counting needs no weights file
         with torch.device("meta"):
-            model = ArtemisModel(model)
+            model = ArtemisModel(config)
     planner = model.planner
     total = _count(model)
     if planner.config.use_moe:

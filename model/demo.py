@@ -10,6 +10,7 @@ import argparse
 import time
 
 import torch
+
 from artemis.core.config import DRIVING_COMMANDS, STATUS_DIM
 from artemis.model.artemis_model import ArtemisModel, parameter_counts
 from artemis.model.config import ArtemisConfig, resolve_config

@@ -26,8 +26,9 @@ from dataclasses import dataclass
 from typing import get_args
 
 import torch
-from artemis.model.config import Dispatch, PlannerConfig
 from torch import Tensor, nn
+
+from artemis.model.config import Dispatch, PlannerConfig
 
 DISPATCH_MODES: tuple[str, ...] = get_args(Dispatch)
 _MASKED_LOGIT = -1e9

@@ -33,10 +33,11 @@ import math
 from typing import NamedTuple
 
 import torch
+from torch import Tensor, nn
+
 from artemis.core.config import STATUS_DIM
 from artemis.model.config import PlannerConfig
 from artemis.model.moe import DISPATCH_MODES, build_moe, validate_route_mask
-from torch import Tensor, nn
 
 _NEG = -1e9
 _CONTEXT_PREFIX = 2  # TE_t and Q_s precede the planning queries in C_t
