@@ -153,12 +153,18 @@ def _dispatch_batch_reallocation(
 ) -> Tensor:
     """The paper's equations: per top-k slot i, sort the batch by expert index (π_i), find the
     consecutive blocks (unique_consecutive), run each expert once on its block, undo π_i and
-    weight by g_ij. Experts that receive no sample are not run."""
+    weight by g_ij. Experts that receive no sample are not run, nor are assignments whose gate
+    is exactly 0 (the second pick of a one-hot route mask: its gate and gradient are 0)."""
     combined = torch.zeros_like(context)
     for slot in range(routing.topk_indices.shape[1]):
-        assignment = routing.topk_indices[:, slot]
-        order = torch.argsort(assignment, stable=True)
-        blocks, counts = torch.unique_consecutive(assignment[order], return_counts=True)
+        active = torch.nonzero(routing.gates[:, slot] > 0).flatten()
+        if active.numel() == 0:
+            continue
+        assignment = routing.topk_indices[active, slot]
+        order = active[torch.argsort(assignment, stable=True)]
+        blocks, counts = torch.unique_consecutive(
+            routing.topk_indices[order, slot], return_counts=True
+        )
         bev_sorted, context_sorted, bias_sorted = bev[order], context[order], bias[order]
         outputs, start = [], 0
         for expert_id, count in zip(blocks.tolist(), counts.tolist()):
@@ -169,8 +175,8 @@ def _dispatch_batch_reallocation(
                 )
             )
             start = stop
-        restored = torch.empty_like(context).index_copy(0, order, torch.cat(outputs, dim=0))
-        combined = combined + routing.gates[:, slot, None, None] * restored
+        weighted = routing.gates[order, slot, None, None] * torch.cat(outputs, dim=0)
+        combined = combined.index_add(0, order, weighted)
     return combined
 
 
@@ -182,6 +188,8 @@ def _dispatch_per_sample(
     for b in range(context.shape[0]):
         row = torch.zeros_like(context[b : b + 1])
         for slot in range(routing.topk_indices.shape[1]):
+            if not routing.gates[b, slot] > 0:
+                continue
             expert = experts[int(routing.topk_indices[b, slot])]
             out = expert(bev[b : b + 1], context[b : b + 1], bias[b : b + 1])
             row = row + routing.gates[b, slot] * out

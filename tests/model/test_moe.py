@@ -175,3 +175,28 @@ def test_padded_context_slots_do_not_influence_valid_slots() -> None:
         a = block(bev, context, bias, routing_query, torch.ones(2, 5)).output
         b = block(bev, changed, bias, routing_query, torch.ones(2, 5)).output
     torch.testing.assert_close(a[:, :-2], b[:, :-2])
+
+
+def test_batch_reallocation_runs_each_expert_once_on_its_block_only() -> None:
+    torch.manual_seed(0)
+    block = MoEBlock(SMALL).eval()
+    block.dispatch = "batch-reallocation"
+    calls: dict[int, list[int]] = {}
+    for e, expert in enumerate(block.private):
+        expert.register_forward_hook(
+            lambda _m, args, _out, e=e: calls.setdefault(e, []).append(args[0].shape[0])
+        )
+    forced = [0, 3, 3, 1, 0, 3, 1]
+    mask = torch.stack([forced_route_mask(1, 5, e)[0] for e in forced])
+    with torch.no_grad():
+        block(*_inputs(7), mask)
+    # one call per used expert on exactly its samples; zero-gate second picks are not run
+    assert calls == {0: [2], 1: [2], 3: [3]}
+    calls.clear()
+    with torch.no_grad():
+        out = block(*_inputs(7), torch.ones(7, 5))
+    counts = torch.bincount(out.routing.topk_indices.flatten(), minlength=5).tolist()
+    assert {e: sum(sizes) for e, sizes in calls.items()} == {
+        e: c for e, c in enumerate(counts) if c
+    }
+    assert all(len(sizes) <= 2 for sizes in calls.values())  # at most once per top-k slot
