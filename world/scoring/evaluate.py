@@ -97,6 +97,7 @@ def _score_one(task: tuple[str, str]) -> dict[str, Any]:
         cache = get_or_build(pool, log_name, token, cfg, _WORKER["root"])
         poses = _WORKER["planner"].plan(pool.scene(log_name, token), cache)
         row.update(score_trajectory(cache, poses, cfg))
+        row["trajectory"] = np.asarray(poses, dtype=np.float64).tolist()
         row.update(valid=True, start_time_s=cache.start_time_s)
     except Exception as exc:  # one bad token must not stop the run; it is reported
         row.update(valid=False, error=f"{type(exc).__name__}: {exc}")
