@@ -18,7 +18,8 @@ from service_server import ServerProcess
 
 KEY = "e2e-secret-key"
 AUTH = {"Authorization": f"Bearer {KEY}"}
-MAX_BODY = 1024 * 1024
+MAX_BODY = 2 * 1024 * 1024
+MAX_POINTS = 50_000
 MAX_SAMPLES = 64
 TORCH_ATOL = 1e-3
 
@@ -33,7 +34,7 @@ def server(
         ARTEMIS_API_KEY=KEY,
         ARTEMIS_WORKERS="1",
         ARTEMIS_QUEUE_SIZE="1",
-        ARTEMIS_MAX_POINTS="20000",
+        ARTEMIS_MAX_POINTS=str(MAX_POINTS),
         ARTEMIS_MAX_BODY_BYTES=str(MAX_BODY),
         ARTEMIS_MAX_SAMPLES=str(MAX_SAMPLES),
     )
@@ -97,9 +98,11 @@ def test_shapes_samples_and_experts(server: ServerProcess, scene_dir: Path) -> N
     same = post(server, plan_body(scene_dir, proposals=True, samples=3, seed=11)).json()
     assert same["samples"] == plan["samples"] and same["trajectory"] == plan["trajectory"]
     after = server.get("/experts", headers=AUTH).json()["routing"]
+    command = plan["driving_command"]
     assert after["requests"] == before["requests"] + 2
     assert (
-        after["per_command"]["left"]["decisions"] == before["per_command"]["left"]["decisions"] + 16
+        after["per_command"][command]["decisions"]
+        == before["per_command"][command]["decisions"] + 16
     )
     metrics = server.get("/metrics").text
     assert 'artemis_http_requests_total{method="POST",route="/plan",status="200"}' in metrics
@@ -117,12 +120,12 @@ def _bad_requests(scene_dir: Path) -> list[tuple[str, dict[str, Any], int, str, 
         return json.dumps(copy)
 
     short = base64.b64encode(b"\0" * 13).decode()
-    many = base64.b64encode(np.zeros((20001, 3), dtype="<f4").tobytes()).decode()
+    many = base64.b64encode(np.zeros((MAX_POINTS + 1, 3), dtype="<f4").tobytes()).decode()
     return [
         ("invalid JSON", {"content": text[:100]}, 400, "invalid_json", "body"),
         (
             "NaN",
-            {"content": text.replace("[4.5", "[NaN")},
+            {"content": changed("ego", "velocity", [12345.5, 0.0]).replace("12345.5", "NaN")},
             422,
             "validation_error",
             "ego.velocity.0",
@@ -169,7 +172,7 @@ def _bad_requests(scene_dir: Path) -> list[tuple[str, dict[str, Any], int, str, 
         ("too large", {"content": b" " * (MAX_BODY + 1)}, 413, "body_too_large", "exceeds"),
         (
             "too large, streamed",
-            {"content": iter([b" " * 65536] * 20)},
+            {"content": iter([b" " * 65536] * 40)},
             413,
             "body_too_large",
             "exceeds",

@@ -17,7 +17,7 @@ from service_bundle import BundleFiles, plan_body, png_b64
 from artemis.service.app import create_app
 from artemis.service.settings import ServiceSettings
 
-MAX_POINTS = 5000
+MAX_POINTS = 50_000
 MAX_BODY = 2 * 1024 * 1024
 MAX_SAMPLES = 4
 
@@ -76,13 +76,14 @@ def test_plan_contract(client: TestClient, scene_dir: Path) -> None:
 def test_experts_counts_grow(client: TestClient, scene_dir: Path) -> None:
     before = client.get("/experts").json()
     assert before["layout"]["num_private"] == 5 and before["layout"]["top_k"] == 2
-    assert client.post("/plan", json=plan_body(scene_dir)).status_code == 200
+    body = plan_body(scene_dir)
+    assert client.post("/plan", json=body).status_code == 200
     after = client.get("/experts").json()["routing"]
     assert after["requests"] == before["routing"]["requests"] + 1
     activations = sum(e["activations"] for e in after["overall"]["experts"])
     previous = sum(e["activations"] for e in before["routing"]["overall"]["experts"])
     assert activations == previous + 8 * 2
-    assert after["per_command"]["left"]["requests"] >= 1
+    assert after["per_command"][body["ego"]["driving_command"]]["requests"] >= 1
     assert 0 < after["overall"]["normalized_entropy"] <= 1
     metrics = client.get("/metrics").text
     assert "artemis_expert_activations_total" in metrics
@@ -139,7 +140,10 @@ def test_bad_payload_classes(client: TestClient, scene_dir: Path) -> None:
     text = json.dumps(body)
     cases = {
         "invalid_json": (text[:-5], 400),
-        "validation_error": (text.replace('"velocity": [4.5', '"velocity": [NaN'), 422),
+        "validation_error": (
+            json.dumps(mutate(body, "ego.velocity", [12345.5, 0.0])).replace("12345.5", "NaN"),
+            422,
+        ),
     }
     for code, (payload, status) in cases.items():
         response = client.post(
