@@ -140,11 +140,13 @@ class ExpertLayout(_Strict):
 
 
 class PrecisionSpec(_Strict):
-    """Numeric precision per graph; ``calibration`` says what an int8 graph was calibrated on."""
+    """Numeric precision per graph; ``method`` says how a reduced-precision graph was made and
+    ``calibration`` what an int8 graph was calibrated on."""
 
     perception: Precision = "fp32"
     decoder_step: Precision = "fp32"
     refinement: Precision = "fp32"
+    method: str | None = None
     calibration: str | None = None
 
 
@@ -156,6 +158,9 @@ class Provenance(_Strict):
 
 
 class Manifest(_Strict):
+    """``scores``: driving scores measured at export (when a scorer ran); ``parity``: the
+    largest |onnxruntime − PyTorch| per output (and the top-k agreement) measured at export."""
+
     format: int = MANIFEST_FORMAT
     name: str = Field(min_length=1)
     version: str = Field(min_length=1)
@@ -168,6 +173,7 @@ class Manifest(_Strict):
     precision: PrecisionSpec = Field(default_factory=PrecisionSpec)
     provenance: Provenance = Field(default_factory=Provenance)
     scores: dict[str, float] | None = None
+    parity: dict[str, float] | None = None
 
     model_config = ConfigDict(
         extra="forbid", frozen=True, protected_namespaces=(), populate_by_name=True

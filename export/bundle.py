@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import onnx
+
 from artemis.core.manifest import (
     GRAPH_NAMES,
     MANIFEST_FILE,
@@ -116,10 +117,12 @@ def write_manifest(
     return manifest
 
 
-def checkpoint_provenance(checkpoint: Mapping[str, Any], path: Path) -> Provenance:
-    """Data and seed as the training run recorded them in the checkpoint (None when absent)."""
+def checkpoint_provenance(
+    checkpoint: Mapping[str, Any], path: Path, data: str | None = None
+) -> Provenance:
+    """Seed (and data, unless given) as the training run recorded them in the checkpoint."""
     seed = checkpoint.get("seed")
-    data = checkpoint.get("data")
+    data = data if data is not None else checkpoint.get("data")
     return Provenance(
         data=None if data is None else str(data),
         seed=None if seed is None else int(seed),

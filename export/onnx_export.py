@@ -30,9 +30,10 @@ from pathlib import Path
 
 import onnx
 import torch
+from torch import Tensor, nn
+
 from artemis.core.config import STATUS_DIM
 from artemis.core.manifest import GRAPH_IO
-from torch import Tensor, nn
 
 DEFAULT_OPSET = 18
 MIN_OPSET = 18
@@ -124,6 +125,11 @@ def check_exportable(model: nn.Module) -> None:
     for part in ("perception", "planner", "refinement"):
         if not hasattr(model, part):
             raise ExportError(f"model has no {part!r} module; cannot build the bundle graphs")
+    if model.refinement is None:
+        raise ExportError(
+            "refinement.enabled=False: the bundle needs a refinement graph; export a model "
+            "with refinement"
+        )
     config = model.planner.config
     if not config.autoregressive:
         raise ExportError(

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+
 from artemis.core.config import DRIVING_COMMANDS, STATUS_DIM, FeatureConfig
 from artemis.core.manifest import (
     DECODER_OUTPUTS,

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+
 from artemis.core.manifest import (
     GRAPH_NAMES,
     MANIFEST_FILE,

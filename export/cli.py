@@ -1,0 +1,82 @@
+"""``artemis export``: checkpoint → ONNX bundle (perception, decoder step, refinement, manifest)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from artemis.core.manifest import BundleError
+from artemis.export.build import (
+    PRECISIONS,
+    ExportOptions,
+    export_bundle,
+    model_from_checkpoint,
+    read_checkpoint,
+)
+from artemis.export.bundle import checkpoint_provenance
+from artemis.export.onnx_export import DEFAULT_OPSET, ExportError
+from artemis.export.quantize import QuantizationConfig
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="artemis export", description=__doc__)
+    parser.add_argument("--checkpoint", type=Path, required=True, help="training checkpoint")
+    parser.add_argument("--out", type=Path, required=True, help="bundle directory to write")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="perception")
+    parser.add_argument(
+        "--calibration-data", type=Path, help="feature cache root for int8 calibration"
+    )
+    parser.add_argument("--split", help="cache split to calibrate on (with --calibration-data)")
+    parser.add_argument(
+        "--calibration-samples",
+        type=int,
+        default=QuantizationConfig.calibration_samples,
+        help="samples used to calibrate int8",
+    )
+    parser.add_argument("--opset", type=int, default=DEFAULT_OPSET)
+    parser.add_argument("--name", help="bundle name (default: artemis-<config name>)")
+    parser.add_argument("--version", help="bundle version (default: the package version)")
+    parser.add_argument("--data", help="training data description for the provenance")
+    parser.add_argument("--parity-batch", type=int, default=ExportOptions.parity_batch)
+    parser.add_argument("--force", action="store_true", help="replace an existing bundle")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        options = ExportOptions(
+            precision=args.precision,
+            calibration_data=args.calibration_data,
+            calibration_split=args.split,
+            quantization=replace(
+                QuantizationConfig(), calibration_samples=args.calibration_samples
+            ),
+            opset=args.opset,
+            name=args.name,
+            data=args.data,
+            parity_batch=args.parity_batch,
+            force=args.force,
+            **({"version": args.version} if args.version else {}),
+        )
+        payload = read_checkpoint(args.checkpoint)
+        model = model_from_checkpoint(payload, args.checkpoint)
+        provenance = checkpoint_provenance(payload, args.checkpoint, data=args.data)
+        result = export_bundle(model, args.out, options, provenance=provenance)
+    except (ExportError, BundleError, ValueError) as exc:
+        print(f"artemis export: {exc}", file=sys.stderr)
+        return 1
+    manifest = result.manifest
+    print(f"bundle {result.bundle} ({manifest.name} {manifest.version})")
+    print(f"precision: perception {manifest.precision.perception}")
+    for _, spec in manifest.graphs.items():
+        size = (result.bundle / spec.file).stat().st_size / 1e6
+        print(f"  {spec.file:<20} {size:8.2f} MB  sha256 {spec.sha256[:16]}…")
+    print(f"parity vs PyTorch: {result.parity.summary()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

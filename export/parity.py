@@ -1,0 +1,135 @@
+"""Parity: the onnxruntime pipeline must plan what the PyTorch model plans.
+
+:func:`torch_reference` runs the model's own ``forward`` / ``propose`` on the same inputs, route
+masks and noise the runtime uses (:func:`artemis.service.runtime.sample_noise`), and
+:func:`compare` reports the largest absolute difference per output plus whether the top-k
+indices agree exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from artemis.core.config import STATUS_DIM
+from artemis.service.runtime import PlannerRuntime, PlanResult, sample_noise
+
+FP32_TOLERANCE_M = 1e-4  # waypoints, metres (issue 4)
+COMPARED = ("trajectory", "initial_trajectory", "sigma", "router_weights", "proposals", "samples")
+
+
+@dataclass
+class ParityReport:
+    """Max |onnx − torch| per output; ``topk_agreement``: share of routed top-k indices equal."""
+
+    batch: int
+    max_abs: dict[str, float] = field(default_factory=dict)
+    topk_agreement: float = 1.0
+    tolerance: float = FP32_TOLERANCE_M
+
+    @property
+    def topk_equal(self) -> bool:
+        return self.topk_agreement == 1.0
+
+    @property
+    def waypoint_error(self) -> float:
+        keys = ("trajectory", "initial_trajectory", "proposals", "samples")
+        return max(self.max_abs.get(k, 0.0) for k in keys)
+
+    @property
+    def ok(self) -> bool:
+        return self.topk_equal and all(v <= self.tolerance for v in self.max_abs.values())
+
+    def summary(self) -> str:
+        parts = ", ".join(f"{k} {v:.2e}" for k, v in self.max_abs.items())
+        return f"batch {self.batch}: max |Δ| {parts}; top-k agreement {self.topk_agreement:.3f}"
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            **{f"max_abs_{k}": v for k, v in self.max_abs.items()},
+            "topk_agreement": self.topk_agreement,
+        }
+
+
+def random_inputs(
+    model: nn.Module, batch: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Uniform camera / LiDAR features and a valid status (one-hot command, random motion)."""
+    rng = np.random.default_rng(seed)
+    camera = rng.random((batch, *model.perception.camera_shape), dtype=np.float32)
+    lidar = rng.random((batch, *model.perception.lidar_shape), dtype=np.float32)
+    status = np.zeros((batch, STATUS_DIM), dtype=np.float32)
+    status[np.arange(batch), rng.integers(0, 4, batch)] = 1.0
+    status[:, 4:] = rng.normal(0.0, 2.0, (batch, 4))
+    return camera, lidar, status
+
+
+@torch.no_grad()
+def torch_reference(
+    model: nn.Module,
+    camera: np.ndarray,
+    lidar: np.ndarray,
+    status: np.ndarray,
+    *,
+    proposals: bool = False,
+    samples: int = 0,
+    seed: int | None = None,
+) -> dict[str, np.ndarray]:
+    """The PyTorch model's plan for the same request (eval mode, its configured dispatch)."""
+    model = model.eval()
+    cam, lid, st = (torch.from_numpy(np.ascontiguousarray(a)) for a in (camera, lidar, status))
+    out = model.propose(cam, lid, st) if proposals else model(cam, lid, st)
+    result = {k: v.numpy() for k, v in out.items() if isinstance(v, torch.Tensor)}
+    if samples:
+        batch, steps = st.shape[0], model.planner.config.num_steps
+        noise = sample_noise(np.random.default_rng(seed), samples, steps, batch)
+        noise = noise.transpose(1, 2, 0, 3).reshape(samples * batch, steps, -1)
+
+        def tile(x: torch.Tensor) -> torch.Tensor:
+            return x.repeat(samples, *([1] * (x.ndim - 1)))
+
+        sampled = model(tile(cam), tile(lid), tile(st), noise=torch.from_numpy(noise))
+        trajectory = sampled["trajectory"].numpy().reshape(samples, batch, steps, -1)
+        result["samples"] = trajectory.swapaxes(0, 1)
+    return result
+
+
+def compare(
+    result: PlanResult, reference: dict[str, np.ndarray], tolerance: float = FP32_TOLERANCE_M
+) -> ParityReport:
+    """Differences between a runtime :class:`PlanResult` and a :func:`torch_reference`."""
+    report = ParityReport(batch=result.trajectory.shape[0], tolerance=tolerance)
+    for key in COMPARED:
+        ours = getattr(result, key)
+        if ours is None or key not in reference:
+            continue
+        theirs = reference[key]
+        if ours.shape != theirs.shape:
+            raise ValueError(f"{key}: runtime shape {ours.shape} != torch shape {theirs.shape}")
+        report.max_abs[key] = float(np.abs(ours.astype(np.float64) - theirs).max())
+    if result.topk_indices.shape != reference["topk_indices"].shape:
+        raise ValueError("top-k indices of the runtime and torch differ in shape")
+    report.topk_agreement = float(np.mean(result.topk_indices == reference["topk_indices"]))
+    return report
+
+
+def check_parity(
+    model: nn.Module,
+    runtime: PlannerRuntime,
+    inputs: tuple[np.ndarray, np.ndarray, np.ndarray],
+    *,
+    proposals: bool = True,
+    samples: int = 0,
+    seed: int | None = 0,
+    tolerance: float = FP32_TOLERANCE_M,
+) -> ParityReport:
+    """Plan ``inputs`` with both and compare (proposals and samples included when asked)."""
+    camera, lidar, status = inputs
+    result = runtime.plan(camera, lidar, status, proposals=proposals, samples=samples, seed=seed)
+    reference = torch_reference(
+        model, camera, lidar, status, proposals=proposals, samples=samples, seed=seed
+    )
+    return compare(result, reference, tolerance)

@@ -1,0 +1,188 @@
+"""``artemis export`` on a demo checkpoint: the bundle's graphs, manifest and failure modes."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+from onnx import numpy_helper
+
+from artemis.cli import main as artemis_main
+from artemis.core.manifest import GRAPH_IO, MANIFEST_FILE, BundleError, load_bundle_manifest
+from artemis.export.cli import main as export_main
+from artemis.service.runtime import PlannerRuntime
+
+
+def test_bundle_layout_and_manifest(demo_bundle: Path, checkpoint_seed: int) -> None:
+    assert sorted(p.name for p in demo_bundle.iterdir()) == [
+        "decoder_step.onnx",
+        MANIFEST_FILE,
+        "perception.onnx",
+        "refinement.onnx",
+    ]
+    manifest = load_bundle_manifest(demo_bundle)
+    assert manifest.name == "artemis-demo"
+    assert manifest.config["name"] == "demo"
+    assert manifest.preprocessing["camera"]["width"] == 256
+    assert (manifest.trajectory.num_poses, manifest.trajectory.interval_s) == (8, 0.5)
+    assert manifest.experts.num_private == 5 and manifest.experts.top_k == 2
+    assert manifest.experts.command_to_expert == {
+        "left": 0,
+        "straight": 1,
+        "right": 2,
+        "unknown": 3,
+    }
+    assert manifest.precision.perception == "fp32"
+    assert manifest.provenance.seed == checkpoint_seed
+    assert manifest.provenance.data == "random weights"
+    assert manifest.provenance.checkpoint == "demo.pt"
+    assert manifest.provenance.commit
+    assert manifest.parity is not None
+    assert manifest.parity["max_abs_trajectory"] <= 1e-4
+    assert manifest.parity["topk_agreement"] == 1.0
+
+
+@pytest.mark.parametrize("graph", sorted(GRAPH_IO))
+def test_graphs_check_opset_and_dynamic_batch(demo_bundle: Path, graph: str) -> None:
+    path = demo_bundle / f"{graph}.onnx"
+    onnx.checker.check_model(str(path), full_check=True)
+    model = onnx.load(str(path))
+    opset = {o.domain: o.version for o in model.opset_import}[""]
+    assert opset >= 18
+    spec = getattr(load_bundle_manifest(demo_bundle).graphs, graph)
+    inputs, outputs = GRAPH_IO[graph]
+    assert [s.name for s in spec.inputs] == list(inputs)
+    assert [s.name for s in spec.outputs] == list(outputs)
+    for tensor in (*spec.inputs, *spec.outputs):
+        if tensor.name != "step":
+            assert tensor.shape[0] == "batch", tensor
+    if graph == "decoder_step":
+        assert spec.input("step").shape == () and spec.input("step").dtype == "int64"
+        assert spec.output("topk_indices").dtype == "int64"
+
+
+def _fingerprints(model: onnx.ModelProto) -> set[tuple]:
+    prints = set()
+    for init in model.graph.initializer:
+        array = numpy_helper.to_array(init)
+        for view in (array, array.T):
+            view = np.ascontiguousarray(view, dtype=np.float32)
+            prints.add((view.shape, view.tobytes()))
+    return prints
+
+
+def test_every_expert_weight_is_in_the_decoder_graph(demo_bundle: Path, demo_model) -> None:
+    """Dense dispatch keeps all experts: each parameter of each expert (private and shared)
+    is an initializer of decoder_step.onnx, as is or transposed (or, for a self-attention
+    input projection, as its q/k/v thirds)."""
+    prints = _fingerprints(onnx.load(str(demo_bundle / "decoder_step.onnx")))
+    moe = demo_model.planner.moe
+    experts = [("private", i, e) for i, e in enumerate(moe.private)]
+    experts += [("shared", i, e) for i, e in enumerate(moe.shared)]
+    assert len(experts) == 6
+    missing = []
+    for kind, index, expert in experts:
+        for name, param in expert.named_parameters():
+            array = param.detach().numpy()
+            views = [array, array.T]
+            if name.endswith("in_proj_weight"):
+                views += [part for third in np.split(array, 3) for part in (third, third.T)]
+            found = any(
+                (np.ascontiguousarray(v).shape, np.ascontiguousarray(v).tobytes()) in prints
+                for v in views
+            )
+            if not found:
+                missing.append(f"{kind}.{index}.{name}")
+    assert not missing, f"expert weights absent from the graph: {missing}"
+
+
+def test_dispatcher_routes_to_export(demo_checkpoint: Path, tmp_path: Path, capsys) -> None:
+    """The top-level ``artemis export`` reaches this CLI and reports a missing checkpoint."""
+    code = artemis_main(["export", "--checkpoint", str(tmp_path / "no.pt"), "--out", "x"])
+    assert code == 1
+    assert "no.pt does not exist" in capsys.readouterr().err
+
+
+def test_refuses_to_overwrite_without_force(demo_checkpoint: Path, tmp_path: Path, capsys):
+    out = tmp_path / "busy"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    assert export_main(["--checkpoint", str(demo_checkpoint), "--out", str(out)]) == 1
+    assert "not empty; pass --force" in capsys.readouterr().err
+    assert export_main(["--checkpoint", str(demo_checkpoint), "--out", str(out), "--force"]) == 1
+    assert "holds no manifest.json" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "keep me"
+
+
+def test_bad_checkpoint_is_named(tmp_path: Path, capsys) -> None:
+    import torch
+
+    path = tmp_path / "weights.pt"
+    torch.save({"model": {}}, path)
+    assert export_main(["--checkpoint", str(path), "--out", str(tmp_path / "b")]) == 1
+    assert "lacks ['config']" in capsys.readouterr().err
+    path.write_bytes(b"not a checkpoint")
+    assert export_main(["--checkpoint", str(path), "--out", str(tmp_path / "b")]) == 1
+    assert "is unreadable" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_calibration_flags_are_validated(demo_checkpoint: Path, tmp_path: Path, capsys):
+    args = ["--checkpoint", str(demo_checkpoint), "--out", str(tmp_path / "b")]
+    assert export_main([*args, "--calibration-data", str(tmp_path)]) == 1
+    assert "--calibration-data and --split go together" in capsys.readouterr().err
+    assert export_main([*args, "--calibration-data", str(tmp_path), "--split", "t"]) == 1
+    assert "only used by --precision int8" in capsys.readouterr().err
+
+
+@pytest.fixture()
+def bundle_copy(demo_bundle: Path, tmp_path: Path) -> Path:
+    copy = tmp_path / "bundle"
+    shutil.copytree(demo_bundle, copy)
+    return copy
+
+
+def test_runtime_detects_a_tampered_graph(bundle_copy: Path) -> None:
+    path = bundle_copy / "refinement.onnx"
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(BundleError, match="checksum mismatch for the refinement graph"):
+        PlannerRuntime(bundle_copy)
+
+
+def test_runtime_names_a_missing_graph(bundle_copy: Path) -> None:
+    (bundle_copy / "perception.onnx").unlink()
+    with pytest.raises(BundleError, match=r"lacks the perception graph file 'perception\.onnx'"):
+        PlannerRuntime(bundle_copy)
+
+
+def test_runtime_names_a_malformed_field(bundle_copy: Path) -> None:
+    path = bundle_copy / MANIFEST_FILE
+    data = json.loads(path.read_text())
+    del data["experts"]["top_k"]
+    path.write_text(json.dumps(data))
+    with pytest.raises(BundleError, match=r"experts\.top_k: Field required"):
+        PlannerRuntime(bundle_copy)
+
+
+def test_runtime_rejects_graphs_swapped_behind_the_manifest(bundle_copy: Path) -> None:
+    """Files swapped *and* checksums updated: the I/O check still names the mismatch."""
+    path = bundle_copy / MANIFEST_FILE
+    data = json.loads(path.read_text())
+    graphs = data["graphs"]
+    graphs["perception"]["file"], graphs["refinement"]["file"] = (
+        "refinement.onnx",
+        "perception.onnx",
+    )
+    graphs["perception"]["sha256"], graphs["refinement"]["sha256"] = (
+        graphs["refinement"]["sha256"],
+        graphs["perception"]["sha256"],
+    )
+    path.write_text(json.dumps(data))
+    with pytest.raises(BundleError, match="differs from the manifest"):
+        PlannerRuntime(bundle_copy)
