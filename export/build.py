@@ -119,11 +119,12 @@ def _prepare_target(out_dir: Path, force: bool) -> None:
     shutil.rmtree(out_dir)
 
 
-def _reduce_precision(work: Path, model: ArtemisModel, options: ExportOptions) -> PrecisionSpec:
+def reduce_perception_precision(
+    work: Path, config: ArtemisConfig, options: ExportOptions
+) -> PrecisionSpec:
     """Replace work/perception.onnx by its int8 or bf16 variant; returns the precision spec."""
     if options.precision == "fp32":
         return PrecisionSpec()
-    config = model.config
     fp32 = work / "perception.fp32.onnx"
     (work / "perception.onnx").rename(fp32)
     quant = options.quantization
@@ -163,7 +164,7 @@ def export_bundle(
     work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         export_graphs(model, work, options.opset)
-        precision = _reduce_precision(work, model, options)
+        precision = reduce_perception_precision(work, config, options)
         command_to_expert = dict(zip(DRIVING_COMMANDS, config.planner.command_experts))
         provenance = provenance or Provenance(data=options.data, commit=git_commit())
         manifest = write_manifest(

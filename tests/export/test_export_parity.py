@@ -126,3 +126,14 @@ def test_warmup_and_feature_config(runtime: PlannerRuntime, demo_model) -> None:
     runtime.warmup()
     assert runtime.feature_config == demo_model.config.features
     assert len(runtime.digest) == 64
+
+
+@pytest.mark.parametrize("batch", [1, 4])
+def test_parity_on_synthetic_scenes(
+    runtime: PlannerRuntime, demo_model, synthetic_features, batch: int
+) -> None:
+    """Real features of generated NAVSIM-format scenes (rendered cameras, LiDAR, ego state)."""
+    camera, lidar, status = (a[:batch] for a in synthetic_features)
+    assert lidar.sum() > 0 and camera.std() > 0
+    report = check_parity(demo_model, runtime, (camera, lidar, status), samples=1, seed=1)
+    assert report.ok, report.summary()
