@@ -1,6 +1,8 @@
 """Service benchmark: micro-batching off vs on, over HTTP against real ``artemis serve`` processes.
 
-For each mode a server is started on 127.0.0.1 with the same bundle and threads; then
+Modes: batching off with one worker (the default before measuring), batching off with as
+many workers as the batch size (concurrency without batching: isolates what batching adds
+beyond parallel decoding), and batching on. For each mode a server is started on 127.0.0.1 with the same bundle and threads; then
 ``--clients`` closed-loop clients each send ``--requests`` /plan requests of one synthetic
 scene (plus a sequential single-client pass). Reports p50/p95/max latency and throughput per
 mode and the on/off ratios, as JSON (default ``bench/results/service.json``).
@@ -166,19 +168,32 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         common["ARTEMIS_THREADS"] = str(args.threads)
     body = scene_body()
-    off = bench_mode(
-        bundle=args.bundle, env={**common, "ARTEMIS_BATCH_MAX": "1"}, body=body, args=args
-    )
-    on = bench_mode(
-        bundle=args.bundle,
-        env={
-            **common,
+    modes = {
+        "batching_off": {"ARTEMIS_BATCH_MAX": "1", "ARTEMIS_WORKERS": "1"},
+        "batching_off_workers": {"ARTEMIS_BATCH_MAX": "1", "ARTEMIS_WORKERS": str(args.batch_max)},
+        "batching_on": {
             "ARTEMIS_BATCH_MAX": str(args.batch_max),
             "ARTEMIS_BATCH_WAIT_MS": str(args.batch_wait_ms),
         },
-        body=body,
-        args=args,
-    )
+    }
+    runs = {
+        name: bench_mode(args.bundle, {**common, **env}, body, args) for name, env in modes.items()
+    }
+    on = runs["batching_on"]
+
+    def ratios(base: dict[str, Any]) -> dict[str, float]:
+        return {
+            "concurrent_throughput": round(
+                on["concurrent"]["throughput_rps"] / base["concurrent"]["throughput_rps"], 3
+            ),
+            "concurrent_p50_latency": round(
+                on["concurrent"]["latency_ms"]["p50"] / base["concurrent"]["latency_ms"]["p50"], 3
+            ),
+            "sequential_p50_latency": round(
+                on["sequential"]["latency_ms"]["p50"] / base["sequential"]["latency_ms"]["p50"], 3
+            ),
+        }
+
     result = {
         "benchmark": "service micro-batching (POST /plan with proposals, one synthetic scene)",
         "bundle": json.loads((args.bundle / "manifest.json").read_text())["name"],
@@ -187,23 +202,13 @@ def main(argv: list[str] | None = None) -> int:
             "platform": platform.platform(),
             "load_avg_start": os.getloadavg(),
         },
-        "batching_off": off,
-        "batching_on": on,
-        "ratios_on_over_off": {
-            "concurrent_throughput": round(
-                on["concurrent"]["throughput_rps"] / off["concurrent"]["throughput_rps"], 3
-            ),
-            "concurrent_p50_latency": round(
-                on["concurrent"]["latency_ms"]["p50"] / off["concurrent"]["latency_ms"]["p50"], 3
-            ),
-            "sequential_p50_latency": round(
-                on["sequential"]["latency_ms"]["p50"] / off["sequential"]["latency_ms"]["p50"], 3
-            ),
-        },
+        **runs,
+        "ratios_on_over_off": ratios(runs["batching_off"]),
+        "ratios_on_over_off_workers": ratios(runs["batching_off_workers"]),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result["ratios_on_over_off"], indent=2))
+    print(json.dumps({k: v for k, v in result.items() if k.startswith("ratios")}, indent=2))
     return 0
 
 
