@@ -22,6 +22,7 @@ MAX_BODY = 2 * 1024 * 1024
 MAX_POINTS = 50_000
 MAX_SAMPLES = 64
 TORCH_ATOL = 1e-3
+HEALTH_UNDER_LOAD_S = 1.0  # /healthz stays answerable while /plan saturates the CPUs
 
 
 @pytest.fixture(scope="module")
@@ -229,8 +230,15 @@ def test_overload_answers_503_with_retry_after(server: ServerProcess, scene_dir:
     threads = [threading.Thread(target=fire) for _ in range(6)]
     for thread in threads:
         thread.start()
+    probes = []
+    while any(thread.is_alive() for thread in threads):
+        start = time.perf_counter()
+        assert server.get("/healthz").status_code == 200
+        probes.append(time.perf_counter() - start)
+        time.sleep(0.02)
     for thread in threads:
         thread.join(120)
+    assert probes and max(probes) < HEALTH_UNDER_LOAD_S, probes
     statuses = sorted(r.status_code for r in results)
     assert 200 in statuses and 503 in statuses, statuses
     refused = next(r for r in results if r.status_code == 503)
