@@ -6,6 +6,7 @@ import asyncio
 import threading
 
 import pytest
+
 from artemis.service.admission import AdmissionController
 from artemis.service.errors import ApiError
 

@@ -7,6 +7,7 @@ from concurrent.futures import wait
 
 import numpy as np
 import pytest
+
 from artemis.service.batching import MicroBatcher
 from artemis.service.prepared import Prepared
 

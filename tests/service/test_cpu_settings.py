@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
+
 from artemis.service.cli import resolve_settings
 from artemis.service.cpu import available_cpus, cgroup_quota_cpus, intra_op_threads
 from artemis.service.settings import MIB, ServiceSettings, default_bundle_dir, settings_from_env

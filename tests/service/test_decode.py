@@ -7,9 +7,10 @@ import io
 
 import numpy as np
 import pytest
+from PIL import Image
+
 from artemis.service.decode import decode_cameras, decode_image, decode_lidar, encode_lidar
 from artemis.service.errors import ApiError
-from PIL import Image
 
 CAMS = ("cam_l0", "cam_f0", "cam_r0")
 

@@ -7,6 +7,7 @@ import threading
 
 import numpy as np
 import pytest
+
 from artemis.service.diagnostics import RoutingDiagnostics
 
 NAMES = ["e0", "e1", "e2"]

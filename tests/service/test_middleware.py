@@ -5,14 +5,15 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
+from fastapi import FastAPI, Request
+from fastapi.testclient import TestClient
+
 from artemis.service.metrics import ServiceMetrics
 from artemis.service.middleware import (
     ApiKeyMiddleware,
     BodyLimitMiddleware,
     RequestContextMiddleware,
 )
-from fastapi import FastAPI, Request
-from fastapi.testclient import TestClient
 
 LIMIT = 1000
 
