@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -23,6 +24,7 @@ from artemis.export.bundle import git_commit, write_manifest
 from artemis.export.onnx_export import DEFAULT_OPSET, ExportError, export_graphs
 from artemis.export.parity import FP32_TOLERANCE_M, ParityReport, check_parity, random_inputs
 from artemis.export.quantize import (
+    Features,
     QuantizationConfig,
     cache_calibration,
     convert_bf16_weights,
@@ -120,11 +122,21 @@ def _prepare_target(out_dir: Path, force: bool) -> None:
 
 
 def reduce_perception_precision(
-    work: Path, config: ArtemisConfig, options: ExportOptions
+    work: Path,
+    config: ArtemisConfig,
+    options: ExportOptions,
+    samples: Sequence[Features] | None = None,
+    source: str | None = None,
 ) -> PrecisionSpec:
-    """Replace work/perception.onnx by its int8 or bf16 variant; returns the precision spec."""
+    """Replace work/perception.onnx by its int8 or bf16 variant; returns the precision spec.
+
+    int8 calibrates on ``samples`` (described by ``source``) when given, else on the options'
+    feature cache split, else on random feature tensors.
+    """
     if options.precision == "fp32":
         return PrecisionSpec()
+    if samples is not None and not source:
+        raise ValueError("explicit calibration samples need a source description")
     fp32 = work / "perception.fp32.onnx"
     (work / "perception.onnx").rename(fp32)
     quant = options.quantization
@@ -132,7 +144,7 @@ def reduce_perception_precision(
         convert_bf16_weights(fp32, work / "perception.onnx", quant)
         fp32.unlink()
         return PrecisionSpec(perception="bf16", method=quant.describe_bf16())
-    if options.calibration_data is not None:
+    if samples is None and options.calibration_data is not None:
         samples = cache_calibration(
             options.calibration_data,
             options.calibration_split or "",
@@ -140,7 +152,7 @@ def reduce_perception_precision(
             quant.calibration_samples,
         )
         source = f"feature cache {options.calibration_data.name}/{options.calibration_split}"
-    else:
+    elif samples is None:
         samples = random_calibration(config.features, quant.calibration_samples)
         source = "random feature tensors (no calibration data given)"
     calibration = f"{source}, {len(samples)} samples"

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from export_helpers import perturbed_model
 
 from artemis.model.artemis_model import ArtemisModel
 from artemis.model.config import ArtemisConfig, demo_config
@@ -28,23 +29,11 @@ SOURCE_GLOBS = (
     "core/*.py",
     "service/runtime.py",
     "tests/export/conftest.py",
+    "tests/export_helpers.py",
 )
 CHECKPOINT_SEED = 7
-PERTURBATION_STD = 0.02
 SCENE_SEED = 3
 SCENES = 4
-
-
-def perturbed_model(config: ArtemisConfig, seed: int = 0) -> ArtemisModel:
-    """Random weights where every parameter tensor is distinct (zero-initialised heads and
-    all-ones norms included), so parity exercises every module and the expert-weight test
-    can tell one expert's weights from another's."""
-    torch.manual_seed(seed)
-    model = ArtemisModel(config)
-    with torch.no_grad():
-        for param in model.parameters():
-            param.add_(PERTURBATION_STD * torch.randn_like(param))
-    return model.eval()
 
 
 def write_checkpoint(path: Path, config: ArtemisConfig) -> None:
