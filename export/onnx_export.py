@@ -131,6 +131,10 @@ def check_exportable(model: nn.Module) -> None:
             "with refinement"
         )
     config = model.planner.config
+    if not config.use_moe:
+        raise ExportError(
+            "planner.use_moe=False (single dense expert ablation) has no expert layout to serve"
+        )
     if not config.autoregressive:
         raise ExportError(
             "planner.autoregressive=False (one-shot ablation) has no decoder step to export"
