@@ -186,3 +186,27 @@ def test_runtime_rejects_graphs_swapped_behind_the_manifest(bundle_copy: Path) -
     path.write_text(json.dumps(data))
     with pytest.raises(BundleError, match="differs from the manifest"):
         PlannerRuntime(bundle_copy)
+
+
+@pytest.mark.parametrize(
+    ("section", "change", "message"),
+    [
+        ("planner", {"use_moe": False}, "use_moe=False"),
+        ("planner", {"autoregressive": False}, "autoregressive=False"),
+        ("refinement", {"enabled": False}, "refinement.enabled=False"),
+    ],
+)
+def test_unexportable_ablations_are_refused(
+    tmp_path: Path, section: str, change: dict, message: str
+) -> None:
+    from dataclasses import replace
+
+    from artemis.export.onnx_export import ExportError, export_graphs
+    from artemis.model.artemis_model import ArtemisModel
+    from artemis.model.config import demo_config
+
+    config = demo_config()
+    config = config.replace(**{section: replace(getattr(config, section), **change)})
+    with pytest.raises(ExportError, match=message):
+        export_graphs(ArtemisModel(config), tmp_path)
+    assert not list(tmp_path.iterdir())
