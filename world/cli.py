@@ -33,6 +33,11 @@ def _parser() -> argparse.ArgumentParser:
         "--image-size", type=_size, default=None, help="raw camera size WxH (default 640x360)"
     )
     g.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    g.add_argument(
+        "--no-sensors",
+        action="store_true",
+        help="write logs and maps only (no camera/LiDAR files): enough for `artemis eval`",
+    )
     s = sub.add_parser("show", help="plot one token: cameras, LiDAR BEV, semantic BEV, trajectory")
     s.add_argument("token")
     s.add_argument("--data", required=True, type=Path)
@@ -53,7 +58,13 @@ def generate(args: argparse.Namespace) -> int:
     bar = tqdm(total=args.scenes, desc=f"world {args.split}", unit="log")
     tokens = 0
     for summary in generate_split(
-        args.out, args.split, args.scenes, args.seed, cfg, workers=args.workers
+        args.out,
+        args.split,
+        args.scenes,
+        args.seed,
+        cfg,
+        workers=args.workers,
+        sensors=not args.no_sensors,
     ):
         tokens += len(summary["tokens"])
         bar.update(1)

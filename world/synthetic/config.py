@@ -57,7 +57,7 @@ class RoadConfig:
     arm_length: tuple[float, float] = (170.0, 230.0)
     segment_length: tuple[float, float] = (110.0, 170.0)
     continuation_gap: float = 6.0
-    junction_margin: float = 4.0
+    junction_margin: float = 12.0
     max_turn: float = 2.3  # rad; sharper movements (U-turn-like) get no connector
     max_curvature: float = 1.0 / 90.0
     roundabout_radius: tuple[float, float] = (18.0, 26.0)
@@ -93,6 +93,8 @@ class TrafficConfig:
     lookahead_m: float = 70.0
     lateral_leader_margin: float = 0.6
     conflict_horizon_s: float = 3.0
+    # The ego claims an unsignalised junction once this close to its connector entry.
+    ego_due_distance_m: float = 10.0
     pedestrians: tuple[int, int] = (2, 8)
     crossing_share: float = 0.3
     pedestrian_speed: tuple[float, float] = (0.9, 1.6)
@@ -104,6 +106,13 @@ class TrafficConfig:
     all_red_s: float = 1.0
     annotation_range_m: float = 100.0
     spawn_radius_m: float = 130.0  # traffic is spawned only this close to the ego path
+    # The ego's first signal is timed on its estimated arrival (free flow at ego_arrival_accel):
+    # red for ego_red_wait_s more seconds with ego_red_share, else green with at least
+    # ego_green_margin_s of green left (see simulate._align_ego_signal).
+    ego_red_share: float = 0.35
+    ego_red_wait_s: tuple[float, float] = (1.5, 7.0)
+    ego_green_margin_s: float = 2.0
+    ego_arrival_accel: float = 1.2
 
 
 @dataclass(frozen=True)

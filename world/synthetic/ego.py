@@ -122,9 +122,10 @@ def make_ego(
         cfg.width,
         cfg.height,
         float(rng.uniform(*cfg.desired_speed_factor)),
+        rear_offset=cfg.rear_axle_to_center,
     )
     ego.v = float(rng.uniform(*cfg.initial_speed_factor)) * speed_limit
-    ego.s = 0.0
+    ego.s = cfg.rear_axle_to_center
     return ego
 
 

@@ -80,16 +80,17 @@ def tile_network(spec: TileSpec, rng: np.random.Generator, cfg: WorldConfig) -> 
 
 
 def generate_log(
-    data_root: Path, split: str, seed: int, index: int, cfg: WorldConfig
+    data_root: Path, split: str, seed: int, index: int, cfg: WorldConfig, sensors: bool = True
 ) -> dict[str, Any]:
-    """Build, simulate and write one log; returns its summary."""
+    """Build, simulate and write one log (``sensors=False``: the pickle only); its summary."""
     spec, net_rng = tile_spec(split, seed, index, cfg)
     net = tile_network(spec, net_rng, cfg)
     rng = np.random.default_rng(
         np.random.SeedSequence([seed, split_key(split), index, WORLD_STREAM])
     )
     sim = simulate_log(net, cfg, spec.n_frames, rng)
-    summary = write_log(sim, LogIdentity(split, seed, index, spec.location), data_root, cfg, rng)
+    ident = LogIdentity(split, seed, index, spec.location)
+    summary = write_log(sim, ident, data_root, cfg, rng, sensors)
     summary |= {"layout": spec.layout, "location": spec.location, "frames": spec.n_frames}
     return summary
 
@@ -136,14 +137,23 @@ def write_all_maps(data_root: Path, registry: dict[str, Any]) -> None:
     path.write_text(json.dumps(registry, indent=1, sort_keys=True) + "\n")
 
 
-def _run(args: tuple[Path, str, int, int, WorldConfig]) -> dict[str, Any]:
+def _run(args: tuple[Path, str, int, int, WorldConfig, bool]) -> dict[str, Any]:
     return generate_log(*args)
 
 
 def generate_split(
-    data_root: Path, split: str, scenes: int, seed: int, cfg: WorldConfig, workers: int = 1
+    data_root: Path,
+    split: str,
+    scenes: int,
+    seed: int,
+    cfg: WorldConfig,
+    workers: int = 1,
+    sensors: bool = True,
 ) -> Iterator[dict[str, Any]]:
-    """Generate ``scenes`` logs of a split (yields each log's summary as it is done), then maps."""
+    """Generate ``scenes`` logs of a split (yields each log's summary as it is done), then maps.
+
+    ``sensors=False`` skips camera and LiDAR files (logs and maps only, for scoring).
+    """
     if scenes < 1:
         raise ValueError(f"--scenes must be at least 1, got {scenes}")
     if not split or "/" in split or split.startswith("."):
@@ -154,7 +164,7 @@ def generate_split(
         stale = data_root / sub / split
         if stale.exists() and split in _registry(data_root)["splits"]:
             shutil.rmtree(stale)
-    jobs = [(data_root, split, seed, i, cfg) for i in range(scenes)]
+    jobs = [(data_root, split, seed, i, cfg, sensors) for i in range(scenes)]
     if workers <= 1:
         for job in jobs:
             yield _run(job)

@@ -52,9 +52,16 @@ def interpolate(points: np.ndarray, s_table: np.ndarray, s: np.ndarray | float) 
 
 
 def hermite(p0: np.ndarray, h0: float, p1: np.ndarray, h1: float, n: int) -> np.ndarray:
-    """Cubic Hermite curve [n, 2] between two poses; tangents scaled to 0.5·chord (smooth turns)."""
-    chord = float(np.linalg.norm(p1 - p0))
-    k = max(chord, 1e-3) * 0.55
+    """Cubic Hermite curve [n, 2] between two poses, close to a circular arc when one fits.
+
+    The tangent length is that of the cubic matching a circular arc of the turn angle θ,
+    ``2·tan(θ/4)/sin(θ/2)·chord`` (1·chord when straight, 1.17·chord at 90°): shorter tangents
+    bunch the whole turn into a tight bend in the middle (radius ~2 m for an urban right turn),
+    which no car drives and a kinematic bicycle cannot track.
+    """
+    chord = max(float(np.linalg.norm(p1 - p0)), 1e-3)
+    theta = abs(float(wrap(h1 - h0)))
+    k = chord * (2 * np.tan(theta / 4) / np.sin(theta / 2) if theta > 1e-3 else 1.0)
     m0 = k * np.array([np.cos(h0), np.sin(h0)])
     m1 = k * np.array([np.cos(h1), np.sin(h1)])
     t = np.linspace(0.0, 1.0, n)[:, None]

@@ -25,6 +25,7 @@ from artemis.world.synthetic.traffic import (
     spawn_pedestrians,
     spawn_static,
     spawn_traffic,
+    stop_setbacks,
 )
 
 PEDESTRIAN_SIZE = (0.6, 0.6, 1.75)
@@ -134,7 +135,8 @@ def simulate_log(
     signals = Signals(net, tc, rng)
     conflicts = conflict_sets(net)
     vehicles = [ego, *traffic]
-    entries = {f.index: f.connector_entries(net) for f in vehicles}
+    setbacks = stop_setbacks(net)
+    entries = {f.index: f.connector_entries(net, setbacks) for f in vehicles}
     limits = {
         f.index: np.array([net.lanes[int(lid)].speed_limit for lid in f.lane_at]) for f in vehicles
     }
@@ -142,6 +144,7 @@ def simulate_log(
         f.index: np.sqrt(tc.max_lateral_accel / np.maximum(np.abs(f.kappa_at), 1e-4))
         for f in vehicles
     }
+    _align_ego_signal(ego, entries[ego.index], signals, limits[ego.index], cfg, rng)
     dt = 1.0 / cfg.sim_hz
     warm = round(cfg.warmup_s * cfg.sim_hz)
     n_steps = warm + (n_frames - 1) * cfg.steps_per_frame + 1
@@ -156,12 +159,12 @@ def simulate_log(
         ped_rows = np.array(
             [[*p.pose(), p.v, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1]] for p in peds]
         ).reshape(-1, 6)
-        occupied: dict[int, set[int]] = {}
+        occupied: dict[int, list[tuple[int, float]]] = {}
         for f in alive:
-            for ds in (-f.length / 2, 0.0, f.length / 2):
-                lid = f.lane_index(f.s + ds)
-                if net.lanes[lid].kind == "connector":
-                    occupied.setdefault(lid, set()).add(f.index)
+            rear = f.s - f.length / 2
+            for s_entry, c, _ in entries[f.index]:
+                if s_entry < f.s + f.length / 2 and rear < s_entry + net.lanes[c].length:
+                    occupied.setdefault(c, []).append((f.index, rear - s_entry))
         if step >= warm and (step - warm) % cfg.steps_per_frame == 0:
             keyframes.append(
                 _keyframe(
@@ -189,6 +192,7 @@ def simulate_log(
                 alive,
                 ec.comfortable_decel,
                 tc.conflict_horizon_s,
+                tc.ego_due_distance_m,
             )
             if stop is not None:
                 obs.append((stop, 0.0))
@@ -223,6 +227,41 @@ def simulate_log(
     return SimResult(net, plan, keyframes, scenery)
 
 
+def _align_ego_signal(
+    ego: Follower,
+    entries: list[tuple[float, int, float]],
+    signals: Signals,
+    limits: np.ndarray,
+    cfg: WorldConfig,
+    rng: np.random.Generator,
+) -> None:
+    """Time the ego's first signal: red on arrival with ``ego_red_share``, else green.
+
+    Unconditioned fixed-time plans leave the ego standing at a red for most of a short log;
+    conditioning on a free-flow estimate of its arrival keeps stops to a few seconds (a red
+    for ``ego_red_wait_s`` after arrival) and the ego mostly moving, as in NAVSIM's logs.
+    """
+    tc = cfg.traffic
+    front = ego.s + ego.length / 2
+    signalled = [(s_stop, c) for _, c, s_stop in entries if np.isfinite(signals.green_s(c))]
+    if not signalled:
+        return
+    s_stop, c = signalled[0]
+    dist = max(s_stop - front, 0.0)
+    v0, a = ego.v, tc.ego_arrival_accel
+    v1 = max(float(np.min(limits)) * ego.desired_factor, v0, 0.5)
+    t1 = (v1 - v0) / a
+    d1 = 0.5 * (v0 + v1) * t1
+    accelerating = (-v0 + np.sqrt(v0**2 + 2 * a * dist)) / a
+    travel = accelerating if dist <= d1 else t1 + (dist - d1) / v1
+    arrival = float(travel) - cfg.warmup_s
+    if rng.random() < tc.ego_red_share:
+        signals.align(c, arrival + float(rng.uniform(*tc.ego_red_wait_s)))
+    else:
+        green = signals.green_s(c)
+        signals.align(c, arrival - float(rng.uniform(0.0, max(green - tc.ego_green_margin_s, 0.0))))
+
+
 def _stop_point(
     f: Follower,
     t: float,
@@ -233,30 +272,82 @@ def _stop_point(
     alive: list[Follower],
     comfort: float,
     horizon: float,
+    due_m: float,
 ) -> float | None:
-    """Gap to the first connector entry where ``f`` must stop (signal or yield), if any."""
+    """Gap to the first stop line (or connector entry) where ``f`` must stop, if any.
+
+    A vehicle stops before the stop line of the connector (so it stays off the crosswalk); one
+    already past that line but not yet in the connector stops at the connector entry. At amber
+    it goes on only if it enters the connector before the red: the scorer judges a red light
+    by the connector polygon, not by the stop line.
+    """
     front = f.s + f.length / 2
-    for s_c, c in entries[f.index]:
+    for s_c, c, s_stop in entries[f.index]:
         if s_c < front - 0.2:
             continue
-        dist = s_c - front
+        dist = (s_stop if s_stop >= front - 0.2 else s_c) - front
         if dist > 45.0:
             return None
         state = signals.state(c, t)
-        if state == "red" or (state == "amber" and f.v**2 / (2 * max(dist, 0.1)) < comfort):
+        if state == "red" or (
+            state == "amber" and (s_c - front) / max(f.v, 0.1) > signals.time_to_red(c, t)
+        ):
             return dist - 0.5
-        conf = conflicts.get(c, set())
-        if any(occupied.get(c2, set()) - {f.index} for c2 in conf):
+        conf = conflicts.get(c, {})
+        if any(
+            g != f.index and rear < clear
+            for c2, clear in conf.items()
+            for g, rear in occupied.get(c2, ())
+        ):
             return dist - 0.5
-        for g in alive:
-            if g is f or g.v < 1.0 or not (f.index == -1 or (g.index != -1 and g.index < f.index)):
-                continue
-            g_front = g.s + g.length / 2
-            for s_g, c2 in entries[g.index]:
-                if c2 in conf and s_g > g_front and (s_g - g_front) / g.v < horizon:
-                    return dist - 0.5
+        f_gap = s_c - front
+        if any(
+            _due_first(f, f_gap, g, entries[g.index], conf, comfort, horizon, due_m) for g in alive
+        ):
+            return dist - 0.5
         return None
     return None
+
+
+def _committed(v: float, gap: float, comfort: float) -> bool:
+    """Cannot stop comfortably before an entry ``gap`` m ahead (plus a 2 m buffer)."""
+    return gap < v**2 / (2 * comfort) + 2.0
+
+
+def _due_first(
+    f: Follower,
+    f_gap: float,
+    g: Follower,
+    g_entries: list[tuple[float, int, float]],
+    conf: dict[int, float],
+    comfort: float,
+    horizon: float,
+    due_m: float,
+) -> bool:
+    """Whether ``f`` must let ``g`` (due on a connector of ``conf``) go first.
+
+    The ego (index -1) has priority at unsignalised junctions once it is due (within
+    ``due_m`` of its entry or ``horizon`` s; ``f_gap`` is ``f``'s own gap to its entry): it yields only to vehicles that can no longer
+    stop comfortably, and traffic yields to it unless committed itself. Without that, a stream
+    of traffic starves the ego, which then stands for a whole log. Traffic among itself yields
+    to lower-indexed vehicles (a total order, so no deadlock).
+    """
+    if g is f:
+        return False
+    g_front = g.s + g.length / 2
+    for s_g, c2, _ in g_entries:
+        if c2 not in conf or s_g <= g_front:
+            continue
+        gap = s_g - g_front
+        if g.index == -1:
+            due = gap < due_m or (g.v > 0.1 and gap / g.v < horizon)
+            return due and not _committed(f.v, f_gap, comfort)
+        if g.v < 1.0 or gap / g.v >= horizon:
+            continue
+        if f.index == -1:
+            return _committed(g.v, gap, comfort)
+        return g.index < f.index
+    return False
 
 
 def _step_pedestrians(peds: list[Pedestrian], ego: Follower, t: float, dt: float) -> None:

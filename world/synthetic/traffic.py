@@ -4,10 +4,10 @@ Every vehicle (the ego included, see ``ego.py``) is a :class:`Follower` on a pol
 made of lane and connector centrelines. Longitudinal control is IDM against the most
 restrictive of: objects whose centre projects onto the path ahead within half the widths plus
 a margin (vehicles, pedestrians), red/amber stop lines, yield points and the path end.
-Yielding at a junction: a vehicle does not enter a connector while a conflicting connector
-(same junction, overlapping polygons, other predecessor) is occupied; the ego additionally
-waits for vehicles due on a conflicting connector within ``conflict_horizon_s``; traffic
-vehicles wait for lower-indexed traffic due there (a total order, so no deadlock).
+Yielding at a junction: a vehicle stops at the stop line (or the connector entry) while a
+vehicle on a conflicting connector (same junction, overlapping polygons, other predecessor)
+has not cleared the overlap, and for vehicles due there within ``conflict_horizon_s`` by the
+priority rule of ``simulate._due_first``.
 Traffic lights: two phases per signalised junction cycling green → amber → all-red.
 """
 
@@ -16,11 +16,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from shapely.geometry import Polygon
 
 from artemis.world.synthetic import geometry as geo
 from artemis.world.synthetic.config import TrafficConfig
-from artemis.world.synthetic.roads import Network
+from artemis.world.synthetic.roads import Lane, Network
 
 WINDOW_STRIDE = 3  # project onto every 3rd path vertex (3 m): error < 1 cm at R > 90 m
 VEHICLE_SIZES = (
@@ -48,6 +49,7 @@ class Follower:
     a: float = 0.0
     name: str = "vehicle"
     alive: bool = True
+    rear_offset: float = 0.0
     s_table: np.ndarray = field(init=False)
     speed_cap: np.ndarray = field(init=False)
     heading_at: np.ndarray = field(init=False)
@@ -59,27 +61,63 @@ class Follower:
         self.heading_at = np.unwrap(geo.headings(self.path))
         self.kappa_at = geo.curvature(self.path)
 
-    def pose(self) -> tuple[float, float, float]:
-        x, y = geo.interpolate(self.path, self.s_table, self.s)
-        h = float(np.interp(self.s, self.s_table, self.heading_at))
+    def rear_pose(self) -> tuple[float, float, float]:
+        """Pose of the pivot point ``rear_offset`` behind the box centre, on the path."""
+        s = self.s - self.rear_offset
+        x, y = geo.interpolate(self.path, self.s_table, s)
+        h = float(np.interp(s, self.s_table, self.heading_at))
         return float(x), float(y), float(geo.wrap(h))
 
+    def pose(self) -> tuple[float, float, float]:
+        """Box centre and heading; ``s`` is the centre's arc length along the path.
+
+        With ``rear_offset`` = 0 the centre runs on the path (traffic); otherwise the rear axle
+        does and the centre lies ``rear_offset`` ahead along the heading, as a kinematic
+        bicycle moves (so the scorer's LQR/bicycle tracker can follow the logged poses).
+        """
+        x, y, h = self.rear_pose()
+        d = self.rear_offset
+        return x + d * float(np.cos(h)), y + d * float(np.sin(h)), h
+
     def kappa(self) -> float:
-        return float(np.interp(self.s, self.s_table, self.kappa_at))
+        return float(np.interp(self.s - self.rear_offset, self.s_table, self.kappa_at))
 
     def lane_index(self, s: float) -> int:
         return int(self.lane_at[min(np.searchsorted(self.s_table, s), len(self.lane_at) - 1)])
 
-    def connector_entries(self, net: Network) -> list[tuple[float, int]]:
-        """(arc length, connector id) where each connector on the path starts."""
+    def connector_entries(
+        self, net: Network, setbacks: dict[int, float]
+    ) -> list[tuple[float, int, float]]:
+        """(arc length, connector id, stop arc length) where each connector on the path starts.
+
+        The stop arc length is where the connector's stop line begins on the approach
+        (``setbacks``, see :func:`stop_setbacks`), the entry itself without a stop line.
+        """
         out = []
         prev = None
         for i, lid in enumerate(self.lane_at):
             lid = int(lid)
             if lid != prev and net.lanes[lid].kind == "connector":
-                out.append((float(self.s_table[i]), lid))
+                s_entry = float(self.s_table[i])
+                out.append((s_entry, lid, s_entry - setbacks.get(lid, 0.0)))
             prev = lid
         return out
+
+
+def stop_setbacks(net: Network) -> dict[int, float]:
+    """Per connector with a stop line: distance from the stop line's near edge to its entry."""
+    out: dict[int, float] = {}
+    for lane in net.lanes.values():
+        if lane.kind != "connector" or not lane.stop_lines:
+            continue
+        pred = net.lanes[lane.predecessors[0]]
+        s_tab = geo.arc_length(pred.centerline)
+        pts = np.concatenate(
+            [np.asarray(net.stop_lines[sid].polygon.exterior.coords) for sid in lane.stop_lines]
+        )
+        s, _ = geo.project(pred.centerline, s_tab, pts)
+        out[lane.id] = max(float(s_tab[-1] - s.min()), 0.0)
+    return out
 
 
 @dataclass
@@ -140,18 +178,30 @@ def polyline_of(net: Network, lane_ids: list[int]) -> tuple[np.ndarray, np.ndarr
     return np.concatenate(pts), np.concatenate(ids)
 
 
-def conflict_sets(net: Network) -> dict[int, set[int]]:
-    """Connectors that must not be entered while another connector of the set is occupied."""
+def conflict_sets(net: Network) -> dict[int, dict[int, float]]:
+    """Per connector: the conflicting connectors (same junction, overlapping polygons, other
+    predecessor), each with the arc length along *it* past which its traffic is clear of the
+    overlap. A vehicle waits while a vehicle on a conflicting connector has its rear short of
+    that arc length (the conflict zone), not while the whole connector is occupied.
+    """
     conns = [lane for lane in net.lanes.values() if lane.kind == "connector"]
-    out: dict[int, set[int]] = {c.id: set() for c in conns}
+    out: dict[int, dict[int, float]] = {c.id: {} for c in conns}
     for i, a in enumerate(conns):
         for b in conns[i + 1 :]:
             if a.node != b.node or a.predecessors == b.predecessors:
                 continue
-            if a.polygon.intersection(b.polygon).area > 0.5:
-                out[a.id].add(b.id)
-                out[b.id].add(a.id)
+            overlap = a.polygon.intersection(b.polygon)
+            if overlap.area > 0.5:
+                out[a.id][b.id] = _exit_arc(b, overlap)
+                out[b.id][a.id] = _exit_arc(a, overlap)
     return out
+
+
+def _exit_arc(lane: Lane, overlap: Polygon) -> float:
+    """Largest arc length along ``lane``'s centreline of the ``overlap`` polygon's vertices."""
+    pts = np.asarray(shapely.get_coordinates(overlap.convex_hull))
+    s, _ = geo.project(lane.centerline, geo.arc_length(lane.centerline), pts)
+    return float(s.max())
 
 
 class Signals:
@@ -171,6 +221,29 @@ class Signals:
             if lane.kind == "connector" and lane.phase is not None
         )
         self.net = net
+
+    def align(self, connector: int, green_start: float) -> None:
+        """Shift the plan of ``connector``'s node so that its phase turns green at ``green_start``."""
+        lane = self.net.lanes[connector]
+        if lane.phase is None or lane.node not in self.plans:
+            return
+        green, _ = self.plans[lane.node]
+        half = green + self.cfg.amber_s + self.cfg.all_red_s
+        self.plans[lane.node] = (green, float((lane.phase * half - green_start) % (2 * half)))
+
+    def green_s(self, connector: int) -> float:
+        lane = self.net.lanes[connector]
+        return self.plans[lane.node][0] if lane.node in self.plans else np.inf
+
+    def time_to_red(self, connector: int, t: float) -> float:
+        """Seconds from ``t`` until ``connector``'s light next turns red (inf when unsignalised)."""
+        lane = self.net.lanes[connector]
+        if lane.phase is None or lane.node not in self.plans:
+            return np.inf
+        green, off = self.plans[lane.node]
+        half = green + self.cfg.amber_s + self.cfg.all_red_s
+        u = ((t + off) - lane.phase * half) % (2 * half)
+        return float((green + self.cfg.amber_s - u) % (2 * half))
 
     def state(self, connector: int, t: float) -> str:
         """'green', 'amber' or 'red' for a connector ('green' when unsignalised)."""

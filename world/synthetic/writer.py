@@ -73,14 +73,19 @@ def write_log(
     data_root: Path,
     cfg: WorldConfig,
     rng: np.random.Generator,
+    sensors: bool = True,
 ) -> dict[str, Any]:
-    """Write the log pickle and the sensor blobs; return a summary (tokens, command mask)."""
+    """Write the log pickle and the sensor blobs; return a summary (tokens, command mask).
+
+    ``sensors=False`` writes the pickle only (same content, sensor paths included, no files):
+    enough for scoring and for quick checks of the driving, about 10x faster.
+    """
     sc = cfg.sensors
     log_name = ident.log_name
     blob_dir = data_root / "sensor_blobs" / ident.split / log_name
     log_dir = data_root / "navsim_logs" / ident.split
     log_dir.mkdir(parents=True, exist_ok=True)
-    for name in (*sc.rendered_cameras, "MergedPointCloud"):
+    for name in (*sc.rendered_cameras, "MergedPointCloud") if sensors else ():
         (blob_dir / name).mkdir(parents=True, exist_ok=True)
     rig = camera_rig(sc)
     look = random_look(rng)
@@ -114,12 +119,12 @@ def write_log(
         faces = list(scenery_faces)
         for a in near:
             faces += object_faces(a.name, np.array(a.box), a.color)
-        ground_polys = painter.ground(np.array([ex, ey]))
+        ground_polys = painter.ground(np.array([ex, ey])) if sensors else []
         cams: dict[str, Any] = {}
         for cam_name in CAMERA_NAMES:
             cam = rig[cam_name]
             rel = f"{log_name}/{cam_name}/{tok}.jpg"
-            if cam_name in sc.rendered_cameras:
+            if sensors and cam_name in sc.rendered_cameras:
                 img = render_camera(cam, ground_polys, faces, kf.ego_pose, sc, look)
                 (data_root / "sensor_blobs" / ident.split / rel).write_bytes(
                     encode_jpeg(img, sc.jpeg_quality)
@@ -131,10 +136,11 @@ def write_log(
                 "cam_intrinsic": cam.intrinsic.copy(),
                 "distortion": np.zeros(5),
             }
-        local_boxes, materials = _local_boxes(kf, sim, (ex, ey, eh))
-        points = cast(local_boxes, materials, kf.ego_pose, ground, sc, rng)
         lidar_rel = f"{log_name}/MergedPointCloud/{tok}.pcd"
-        write_pcd(data_root / "sensor_blobs" / ident.split / lidar_rel, points)
+        if sensors:
+            local_boxes, materials = _local_boxes(kf, sim, (ex, ey, eh))
+            points = cast(local_boxes, materials, kf.ego_pose, ground, sc, rng)
+            write_pcd(data_root / "sensor_blobs" / ident.split / lidar_rel, points)
         anns = _anns(kf, (ex, ey, eh), ident)
         v, a = kf.speed, kf.accel
         frames.append(
