@@ -45,7 +45,7 @@ from artemis.export.build import (
     reduce_perception_precision,
 )
 from artemis.export.bundle import write_manifest
-from artemis.export.parity import torch_reference
+from artemis.export.parity import calibrate_batchnorm, torch_reference
 from artemis.export.quantize import QuantizationConfig
 from artemis.model.artemis_model import ArtemisModel
 from artemis.model.config import PRESETS, ArtemisConfig
@@ -244,7 +244,11 @@ def main() -> None:
             "onnxruntime": ort.__version__,
             "threads": args.threads,
         },
-        "weights": "checkpoint " + args.checkpoint.name if args.checkpoint else "random (seed 0)",
+        "weights": (
+            "checkpoint " + args.checkpoint.name
+            if args.checkpoint
+            else "random (seed 0), BatchNorm statistics calibrated on random inputs"
+        ),
         "configs": {},
     }
     with tempfile.TemporaryDirectory(prefix="artemis-bench-quant-") as tmp:
@@ -258,7 +262,7 @@ def main() -> None:
             models = []
             for name in args.configs:
                 torch.manual_seed(MODEL_SEED)
-                models.append(ArtemisModel(PRESETS[name]()).eval())
+                models.append(calibrate_batchnorm(ArtemisModel(PRESETS[name]()).eval()))
         for model in models:
             name = model.config.name
             print(f"== {name}", flush=True)

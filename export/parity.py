@@ -54,6 +54,36 @@ class ParityReport:
         }
 
 
+def calibrate_batchnorm(
+    model: nn.Module, batch: int = 2, rounds: int = 2, seed: int = 1
+) -> nn.Module:
+    """Set every BatchNorm's running statistics to those of random inputs (as training would).
+
+    With the default running stats (mean 0, var 1) a random ResNet-34's activations grow
+    block after block (BEV tokens in the thousands), the planner's cross-attention over them
+    saturates to a hard argmax, and a 1e-6 relative change of the input moves a waypoint by
+    decimetres even in PyTorch alone: no two float pipelines can then agree. Normalised
+    activations make the random paper model as well conditioned as a trained one. For
+    random-weight models only (tests, benchmarks); a trained checkpoint has its own stats.
+    """
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    momenta = [norm.momentum for norm in norms]
+    for norm in norms:
+        norm.reset_running_stats()
+        norm.momentum = None  # cumulative average over the calibration batches
+        norm.train()
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for _ in range(rounds):
+            camera = torch.rand(batch, *model.perception.camera_shape, generator=generator)
+            lidar = torch.rand(batch, *model.perception.lidar_shape, generator=generator)
+            model.perception(camera, lidar)
+    for norm, momentum in zip(norms, momenta):
+        norm.momentum = momentum
+        norm.eval()
+    return model
+
+
 def random_inputs(
     model: nn.Module, batch: int, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

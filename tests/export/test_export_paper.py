@@ -14,7 +14,7 @@ from conftest import perturbed_model
 
 from artemis.core.manifest import load_bundle_manifest
 from artemis.export.build import ExportOptions, export_bundle
-from artemis.export.parity import check_parity, random_inputs
+from artemis.export.parity import calibrate_batchnorm, check_parity, random_inputs
 from artemis.model.config import paper_config
 from artemis.service.runtime import PlannerRuntime
 
@@ -24,7 +24,7 @@ ENABLED = os.environ.get("ARTEMIS_PAPER_EXPORT") == "1"
 @pytest.mark.slow
 @pytest.mark.skipif(not ENABLED, reason="set ARTEMIS_PAPER_EXPORT=1 (export takes minutes)")
 def test_paper_config_exports_with_parity(tmp_path: Path) -> None:
-    model = perturbed_model(paper_config())
+    model = calibrate_batchnorm(perturbed_model(paper_config()))
     result = export_bundle(model, tmp_path / "paper", ExportOptions(parity_batch=1))
     assert result.parity.ok, result.parity.summary()
     manifest = load_bundle_manifest(result.bundle)
