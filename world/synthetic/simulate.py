@@ -144,7 +144,8 @@ def simulate_log(
         f.index: np.sqrt(tc.max_lateral_accel / np.maximum(np.abs(f.kappa_at), 1e-4))
         for f in vehicles
     }
-    _align_ego_signal(ego, entries[ego.index], signals, limits[ego.index], cfg, rng)
+    ego_v = np.minimum(limits[ego.index] * ego.desired_factor, curve_v[ego.index])
+    _align_ego_signal(ego, entries[ego.index], signals, ego_v, cfg, rng)
     dt = 1.0 / cfg.sim_hz
     warm = round(cfg.warmup_s * cfg.sim_hz)
     n_steps = warm + (n_frames - 1) * cfg.steps_per_frame + 1
@@ -231,7 +232,7 @@ def _align_ego_signal(
     ego: Follower,
     entries: list[tuple[float, int, float]],
     signals: Signals,
-    limits: np.ndarray,
+    speeds: np.ndarray,
     cfg: WorldConfig,
     rng: np.random.Generator,
 ) -> None:
@@ -239,17 +240,22 @@ def _align_ego_signal(
 
     Unconditioned fixed-time plans leave the ego standing at a red for most of a short log;
     conditioning on a free-flow estimate of its arrival keeps stops to a few seconds (a red
-    for ``ego_red_wait_s`` after arrival) and the ego mostly moving, as in NAVSIM's logs.
+    for ``ego_red_wait_s`` after arrival) and the ego mostly moving, as in NAVSIM's logs. A
+    green leaves time to clear the whole connector: the scorer's red light is its polygon.
     """
     tc = cfg.traffic
     front = ego.s + ego.length / 2
-    signalled = [(s_stop, c) for _, c, s_stop in entries if np.isfinite(signals.green_s(c))]
+    signalled = [e for e in entries if np.isfinite(signals.green_s(e[1]))]
     if not signalled:
         return
-    s_stop, c = signalled[0]
+    s_entry, c, s_stop = signalled[0]
     dist = max(s_stop - front, 0.0)
     v0, a = ego.v, tc.ego_arrival_accel
-    v1 = max(float(np.min(limits)) * ego.desired_factor, v0, 0.5)
+    v1 = max(float(np.min(speeds[: int(np.searchsorted(ego.s_table, s_stop)) + 1])), v0, 0.5)
+    on_c = ego.lane_at == c
+    v_c = max(float(np.min(speeds[on_c])) if on_c.any() else v1, 1.0)
+    clear = s_entry - s_stop + (float(np.ptp(ego.s_table[on_c])) if on_c.any() else 0.0)
+    clear += ego.length
     t1 = (v1 - v0) / a
     d1 = 0.5 * (v0 + v1) * t1
     accelerating = (-v0 + np.sqrt(v0**2 + 2 * a * dist)) / a
@@ -258,8 +264,9 @@ def _align_ego_signal(
     if rng.random() < tc.ego_red_share:
         signals.align(c, arrival + float(rng.uniform(*tc.ego_red_wait_s)))
     else:
-        green = signals.green_s(c)
-        signals.align(c, arrival - float(rng.uniform(0.0, max(green - tc.ego_green_margin_s, 0.0))))
+        # green long enough to reach and clear the connector (the scorer's red-light polygon)
+        slack = signals.green_s(c) - tc.ego_green_margin_s - clear / v_c
+        signals.align(c, arrival - float(rng.uniform(0.0, max(slack, 0.0))))
 
 
 def _stop_point(
