@@ -35,13 +35,15 @@ from artemis.model.data.store import (
 class CacheBuildConfig:
     """How a cache is built (not what is in it: that is the FeatureConfig).
 
-    ``num_history_frames``/``num_future_frames`` are NAVSIM's scene-filter defaults (4 and 10);
+    ``num_history_frames``/``num_future_frames``/``frame_interval`` are the navtrain/navtest
+    scene filter (4 + 10 frames, a window starting at every frame; None = non-overlapping);
     ``flush_every`` bounds the manifest's lag behind the entry files during a build.
     """
 
     workers: int = 1
     num_history_frames: int = 4
     num_future_frames: int = 10
+    frame_interval: int | None = 1
     has_route: bool = True
     flush_every: int = 64
     progress: bool = True
@@ -50,6 +52,7 @@ class CacheBuildConfig:
         return {
             "num_history_frames": self.num_history_frames,
             "num_future_frames": self.num_future_frames,
+            "frame_interval": self.frame_interval,
             "has_route": self.has_route,
         }
 

@@ -24,6 +24,12 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--history-frames", type=int, default=CacheBuildConfig.num_history_frames)
     p.add_argument("--future-frames", type=int, default=CacheBuildConfig.num_future_frames)
+    p.add_argument(
+        "--frame-interval",
+        type=int,
+        default=CacheBuildConfig.frame_interval,
+        help="frames between window starts (navtrain: 1; 0 = non-overlapping windows)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -39,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
             workers=args.workers,
             num_history_frames=args.history_frames,
             num_future_frames=args.future_frames,
+            frame_interval=args.frame_interval or None,
             progress=not args.no_progress,
         )
         summary = build_cache(args.data, args.split, cfg, args.out, build)
