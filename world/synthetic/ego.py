@@ -6,7 +6,9 @@ turns from the leftmost, right turns from the rightmost) the ego changes lane on
 and with ``lane_change_share`` it changes lane voluntarily on a multi-lane exit road. A lane
 change blends two parallel lane centrelines vertex by vertex with a smoothstep, so the path
 stays C¹. The ego then drives the path with the same IDM, signal and yield logic as traffic
-(``traffic.py``), but yields to every vehicle due on a conflicting connector.
+(``traffic.py``), with priority at unsignalised junctions once due (``simulate._due_first``).
+Its rear axle follows the path (``Follower.rear_offset``), so the logged poses are those of
+a kinematic bicycle, which the scorer's LQR tracker can follow.
 """
 
 from __future__ import annotations
