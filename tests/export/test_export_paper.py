@@ -22,6 +22,7 @@ ENABLED = os.environ.get("ARTEMIS_PAPER_EXPORT") == "1"
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 @pytest.mark.skipif(not ENABLED, reason="set ARTEMIS_PAPER_EXPORT=1 (export takes minutes)")
 def test_paper_config_exports_with_parity(tmp_path: Path) -> None:
     model = calibrate_batchnorm(perturbed_model(paper_config()))
