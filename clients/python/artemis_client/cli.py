@@ -25,7 +25,7 @@ def _parser() -> argparse.ArgumentParser:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="action", required=True)
     for name in ("plan", "experts", "model", "health"):
         p = sub.add_parser(name)
         p.add_argument("--url", default=os.environ.get("ARTEMIS_URL", "http://127.0.0.1:8000"))
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         with client:
-            if args.command == "plan":
+            if args.action == "plan":
                 request = _builder(args).build()
                 response = client.plan(request)
                 result = response.model_dump(mode="json", exclude_none=True)
@@ -84,9 +84,9 @@ def main(argv: list[str] | None = None) -> int:
                     from artemis_client.plot import plot_plan
 
                     plot_plan(request, response, args.plot)
-            elif args.command == "experts":
+            elif args.action == "experts":
                 result = client.experts().model_dump(mode="json")
-            elif args.command == "model":
+            elif args.action == "model":
                 result = client.model()
             else:
                 result = client.health().model_dump(mode="json")

@@ -97,7 +97,7 @@ class PlanResponse(_Model):
 class ErrorDetail(_Model):
     code: str
     message: str
-    request_id: str | None = None
+    request_id: str | None
 
 
 class ErrorResponse(_Model):

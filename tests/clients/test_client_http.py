@@ -1,0 +1,236 @@
+"""The SDK against real ``artemis serve`` processes: sync and async, builders, retries, errors,
+the CLI with its plot, and the typed models checked against the server's OpenAPI document."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import pickle
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import API_KEY, MAX_SAMPLES
+from PIL import Image
+from service_bundle import CAMERAS, SCENE_SPLIT, offline_plan, scene_points
+from service_server import ServerProcess, free_port
+
+from artemis_client import (
+    ArtemisClient,
+    AsyncArtemisClient,
+    AuthenticationError,
+    BadRequestError,
+    ConnectionFailedError,
+    OverloadedError,
+    PayloadTooLargeError,
+    PlanRequestBuilder,
+    request_from_scene,
+)
+from artemis_client import models as client_models
+from artemis_client._core import RetryPolicy
+from artemis_client.cli import main as cli_main
+
+WORLD_SUBDIR = "world"
+
+
+def scene_token(scene_dir: Path) -> str:
+    (log,) = sorted((scene_dir / WORLD_SUBDIR / "navsim_logs" / SCENE_SPLIT).glob("*.pkl"))
+    with log.open("rb") as handle:
+        return pickle.load(handle)[3]["token"]
+
+
+def builder_from_files(scene_dir: Path) -> PlanRequestBuilder:
+    ego = json.loads((scene_dir / "ego.json").read_text())
+    builder = PlanRequestBuilder().ego(ego["velocity"], ego["acceleration"], ego["driving_command"])
+    builder.cameras({name: scene_dir / f"{name.upper()}.jpg" for name in CAMERAS})
+    return builder.lidar(scene_dir / "lidar.pcd")
+
+
+def test_sync_plan_from_scene_token_matches_offline_pipeline(
+    server: ServerProcess, scene_dir: Path, bundle_files
+) -> None:
+    request = request_from_scene(scene_dir / WORLD_SUBDIR, SCENE_SPLIT, scene_token(scene_dir))
+    with ArtemisClient(server.url) as client:
+        plan = client.plan(request.options(proposals=True))
+        assert client.health().status == "ok"
+        assert client.ready()
+        model = client.model()
+    expected, _ = offline_plan(bundle_files.bundle, scene_dir, proposals=True)
+    np.testing.assert_allclose(plan.trajectory_array(), expected.trajectory[0], atol=1e-5)
+    assert plan.router_weights().shape == expected.router_weights[0].shape
+    assert len(plan.proposals) == expected.proposals.shape[1]
+    assert plan.model.name == model["name"]
+    assert plan.request_id
+
+
+def test_builders_from_files_arrays_and_pil_agree(server: ServerProcess, scene_dir: Path) -> None:
+    images = {n: Image.open(scene_dir / f"{n.upper()}.jpg").convert("RGB") for n in CAMERAS}
+    ego = json.loads((scene_dir / "ego.json").read_text())
+    with ArtemisClient(server.url) as client:
+        from_files = client.plan(builder_from_files(scene_dir))
+        from_pil = client.plan(
+            PlanRequestBuilder()
+            .ego(ego["velocity"], ego["acceleration"], ego["driving_command"])
+            .cameras({n: img for n, img in images.items()})
+            .lidar(scene_points(scene_dir))
+        )
+        from_arrays = client.plan(
+            PlanRequestBuilder()
+            .ego(ego["velocity"], ego["acceleration"], ego["driving_command"])
+            .cameras({n: np.asarray(img) for n, img in images.items()})
+            .lidar(scene_points(scene_dir))
+        )
+    # Re-encoding the JPEG changes pixels slightly; the plan may move by little.
+    np.testing.assert_allclose(from_pil.trajectory_array(), from_arrays.trajectory_array())
+    assert np.abs(from_files.trajectory_array() - from_pil.trajectory_array()).max() < 0.5
+
+
+def test_async_client(server: ServerProcess, scene_dir: Path) -> None:
+    async def run() -> tuple:
+        async with AsyncArtemisClient(server.url) as client:
+            assert await client.ready(wait=10)
+            plans = await asyncio.gather(
+                *[
+                    client.plan(builder_from_files(scene_dir).options(samples=2, seed=3))
+                    for _ in range(2)
+                ]
+            )
+            return plans, await client.experts(), (await client.health()).status
+
+    plans, experts, health = asyncio.run(run())
+    assert health == "ok"
+    assert len(plans[0].samples) == 2
+    np.testing.assert_allclose(
+        client_models.poses_to_array(plans[0].samples[1]),
+        client_models.poses_to_array(plans[1].samples[1]),
+    )
+    assert experts.model_dump()
+
+
+def test_errors_are_typed_and_carry_the_request_id(
+    server: ServerProcess, secured_server: ServerProcess, scene_dir: Path
+) -> None:
+    body = builder_from_files(scene_dir).build().model_dump(mode="json")
+    with ArtemisClient(server.url, retry=RetryPolicy(max_retries=0)) as client:
+        bad = dict(body, lidar={"points": "not base64!", "num_fields": 6})
+        with pytest.raises(BadRequestError) as excinfo:
+            client.plan(bad)
+        assert excinfo.value.status in (400, 422) and excinfo.value.request_id
+        assert "lidar" in excinfo.value.message
+        huge = dict(body, cameras={**body["cameras"], "cam_f0": "A" * (5 * 2**20)})
+        with pytest.raises(PayloadTooLargeError) as excinfo:
+            client.plan(huge)
+        assert excinfo.value.status == 413
+    with ArtemisClient(secured_server.url) as client:
+        with pytest.raises(AuthenticationError) as excinfo:
+            client.experts()
+        assert excinfo.value.status == 401 and excinfo.value.request_id
+    with ArtemisClient(secured_server.url, api_key=API_KEY) as client:
+        assert client.plan(body).trajectory
+    with (
+        ArtemisClient(
+            f"http://127.0.0.1:{free_port()}",
+            connect_timeout_s=0.5,
+            retry=RetryPolicy(max_retries=1, backoff_base_s=0.01),
+        ) as client,
+        pytest.raises(ConnectionFailedError),
+    ):
+        client.health()
+
+
+def test_retries_on_503_until_served(server: ServerProcess, scene_dir: Path) -> None:
+    body = builder_from_files(scene_dir).options(samples=MAX_SAMPLES, proposals=True, seed=1)
+    request = body.build()
+
+    def burst(policy: RetryPolicy) -> list[object]:
+        results: list[object] = []
+        lock = threading.Lock()
+
+        def fire() -> None:
+            with ArtemisClient(server.url, retry=policy, timeout_s=120) as client:
+                try:
+                    outcome: object = client.plan(request)
+                except OverloadedError as exc:
+                    outcome = exc
+            with lock:
+                results.append(outcome)
+
+        threads = [threading.Thread(target=fire) for _ in range(5)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(300)
+        return results
+
+    refused = [r for r in burst(RetryPolicy(max_retries=0)) if isinstance(r, OverloadedError)]
+    assert refused, "five concurrent requests on 1 worker + 1 queue slot must shed some"
+    assert all(r.status == 503 and r.retry_after == 1.0 for r in refused)
+    served = burst(RetryPolicy(max_retries=30, max_backoff_s=1.0))
+    assert all(isinstance(r, client_models.PlanResponse) for r in served), served
+
+
+def test_cli_plan_prints_json_and_plots(
+    server: ServerProcess, scene_dir: Path, tmp_path: Path, capsys
+) -> None:
+    out = tmp_path / "plan.png"
+    root = scene_dir / WORLD_SUBDIR
+    code = cli_main(
+        [
+            "plan",
+            "--url",
+            server.url,
+            "--scene",
+            str(root),
+            scene_token(scene_dir),
+            "--split",
+            SCENE_SPLIT,
+            "--plot",
+            str(out),
+        ]
+    )
+    assert code == 0
+    captured = capsys.readouterr().out
+    printed = json.loads(captured)
+    assert "trajectory" in printed, captured[:800]
+    assert len(printed["trajectory"]) == 8 and len(printed["proposals"]) == 5
+    assert out.stat().st_size > 20_000
+    assert Image.open(out).size[0] > 1000
+    assert (
+        cli_main(
+            ["plan", "--url", server.url, "--scene", str(root), "0" * 16, "--split", SCENE_SPLIT]
+        )
+        == 1
+    )
+
+
+def _resolve(schema: dict, spec: dict) -> dict:
+    while "$ref" in schema:
+        schema = spec["components"]["schemas"][schema["$ref"].split("/")[-1]]
+    return schema
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "PlanRequest",
+        "EgoIn",
+        "LidarIn",
+        "OptionsIn",
+        "PlanResponse",
+        "Pose",
+        "RoutingStep",
+        "Proposal",
+        "ModelInfo",
+        "ErrorResponse",
+        "ErrorDetail",
+        "HealthResponse",
+    ],
+)
+def test_client_models_match_the_server_openapi(server: ServerProcess, name: str) -> None:
+    spec = server.get("/openapi.json").json()
+    server_schema = spec["components"]["schemas"].get(name)
+    assert server_schema is not None, f"server has no schema {name}"
+    client_schema = getattr(client_models, name).model_json_schema()
+    assert set(client_schema["properties"]) == set(server_schema["properties"]), name
+    assert set(client_schema.get("required", [])) == set(server_schema.get("required", [])), name
