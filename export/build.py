@@ -53,6 +53,7 @@ class ExportOptions:
     name: str | None = None
     version: str = artemis.__version__
     data: str | None = None
+    scores: dict[str, float] | None = None
     parity_batch: int = 2
     parity_samples: int = 1
     parity_seed: int = 0
@@ -187,6 +188,7 @@ def export_bundle(
             command_to_expert=command_to_expert,
             precision=precision,
             provenance=provenance,
+            scores=options.scores,
         )
         parity = bundle_parity(model, work, options)
         if precision.perception == "fp32" and not parity.ok:

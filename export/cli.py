@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -39,9 +41,34 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--name", help="bundle name (default: artemis-<config name>)")
     parser.add_argument("--version", help="bundle version (default: the package version)")
     parser.add_argument("--data", help="training data description for the provenance")
+    parser.add_argument(
+        "--scores",
+        type=Path,
+        help="JSON {name: number} of figures measured on the checkpoint (recorded in the manifest)",
+    )
     parser.add_argument("--parity-batch", type=int, default=ExportOptions.parity_batch)
     parser.add_argument("--force", action="store_true", help="replace an existing bundle")
     return parser
+
+
+def read_scores(path: Path) -> dict[str, float]:
+    """A flat JSON object of finite numbers, with an error naming the file and the bad key."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--scores {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"--scores {path}: expected a JSON object of name -> number")
+    scores: dict[str, float] = {}
+    for key, value in data.items():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+        ):
+            raise ValueError(f"--scores {path}: {key!r} is not a finite number: {value!r}")
+        scores[str(key)] = float(value)
+    return scores
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             opset=args.opset,
             name=args.name,
             data=args.data,
+            scores=read_scores(args.scores) if args.scores else None,
             parity_batch=args.parity_batch,
             force=args.force,
             **({"version": args.version} if args.version else {}),

@@ -8,6 +8,8 @@ from artemis.model.artemis_model import ArtemisModel
 from artemis.model.config import ArtemisConfig
 
 PERTURBATION_STD = 0.02
+# Figures the CLI export records in the test bundle's manifest (``artemis export --scores``).
+EXPORT_SCORES = {"val_ade_m": 1.25, "pdms": 0.5}
 
 
 def perturbed_model(config: ArtemisConfig, seed: int = 0) -> ArtemisModel:

@@ -20,6 +20,16 @@ MAX_SAMPLES = 64
 __all__ = ["bundle_files", "scene_dir"]
 
 
+@pytest.fixture(scope="session")
+def api_key() -> str:
+    return API_KEY
+
+
+@pytest.fixture(scope="session")
+def max_samples() -> int:
+    return MAX_SAMPLES
+
+
 def _serve(bundle: BundleFiles, tmp: Path, name: str, **env: str) -> Iterator[ServerProcess]:
     server = ServerProcess(bundle.bundle, tmp / f"{name}.log", **env)
     try:

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import API_KEY, MAX_SAMPLES
 from PIL import Image
 from service_bundle import CAMERAS, SCENE_SPLIT, offline_plan, scene_points
 from service_server import ServerProcess, free_port
@@ -109,7 +108,7 @@ def test_async_client(server: ServerProcess, scene_dir: Path) -> None:
 
 
 def test_errors_are_typed_and_carry_the_request_id(
-    server: ServerProcess, secured_server: ServerProcess, scene_dir: Path
+    server: ServerProcess, secured_server: ServerProcess, scene_dir: Path, api_key: str
 ) -> None:
     body = builder_from_files(scene_dir).build().model_dump(mode="json")
     with ArtemisClient(server.url, retry=RetryPolicy(max_retries=0)) as client:
@@ -126,7 +125,7 @@ def test_errors_are_typed_and_carry_the_request_id(
         with pytest.raises(AuthenticationError) as excinfo:
             client.experts()
         assert excinfo.value.status == 401 and excinfo.value.request_id
-    with ArtemisClient(secured_server.url, api_key=API_KEY) as client:
+    with ArtemisClient(secured_server.url, api_key=api_key) as client:
         assert client.plan(body).trajectory
     with (
         ArtemisClient(
@@ -139,8 +138,10 @@ def test_errors_are_typed_and_carry_the_request_id(
         client.health()
 
 
-def test_retries_on_503_until_served(server: ServerProcess, scene_dir: Path) -> None:
-    body = builder_from_files(scene_dir).options(samples=MAX_SAMPLES, proposals=True, seed=1)
+def test_retries_on_503_until_served(
+    server: ServerProcess, scene_dir: Path, max_samples: int
+) -> None:
+    body = builder_from_files(scene_dir).options(samples=max_samples, proposals=True, seed=1)
     request = body.build()
 
     def burst(policy: RetryPolicy) -> list[object]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import json
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from export_helpers import perturbed_model
+from export_helpers import EXPORT_SCORES, perturbed_model
 
 from artemis.model.artemis_model import ArtemisModel
 from artemis.model.config import ArtemisConfig, demo_config
@@ -73,8 +74,10 @@ def _export_demo(target: Path) -> None:
     target.mkdir(parents=True)
     checkpoint = target / "demo.pt"
     write_checkpoint(checkpoint, demo_config())
+    scores = target / "scores.json"
+    scores.write_text(json.dumps(EXPORT_SCORES))
     args = ["--checkpoint", str(checkpoint), "--out", str(target / "bundle")]
-    assert export_main([*args, "--data", "random weights"]) == 0
+    assert export_main([*args, "--data", "random weights", "--scores", str(scores)]) == 0
 
 
 @pytest.fixture(scope="session")

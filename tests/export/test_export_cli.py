@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
+from export_helpers import EXPORT_SCORES
 from onnx import numpy_helper
 
 from artemis.cli import main as artemis_main
 from artemis.core.manifest import GRAPH_IO, MANIFEST_FILE, BundleError, load_bundle_manifest
 from artemis.export.cli import main as export_main
+from artemis.export.cli import read_scores
 from artemis.service.runtime import PlannerRuntime
 
 
@@ -41,6 +43,7 @@ def test_bundle_layout_and_manifest(demo_bundle: Path, checkpoint_seed: int) -> 
     assert manifest.provenance.data == "random weights"
     assert manifest.provenance.checkpoint == "demo.pt"
     assert manifest.provenance.commit
+    assert manifest.scores == EXPORT_SCORES
     assert manifest.parity is not None
     assert manifest.parity["max_abs_trajectory"] <= 1e-4
     assert manifest.parity["topk_agreement"] == 1.0
@@ -210,3 +213,19 @@ def test_unexportable_ablations_are_refused(
     with pytest.raises(ExportError, match=message):
         export_graphs(ArtemisModel(config), tmp_path)
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("[1, 2]", "JSON object"),
+        ('{"ade": "x"}', "'ade'"),
+        ('{"ade": NaN}', "'ade'"),
+        ("{", "--scores"),
+    ],
+)
+def test_scores_file_errors_name_the_problem(tmp_path: Path, content: str, message: str) -> None:
+    path = tmp_path / "scores.json"
+    path.write_text(content)
+    with pytest.raises(ValueError, match=message):
+        read_scores(path)
