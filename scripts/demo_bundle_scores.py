@@ -1,0 +1,79 @@
+"""Collect the demo bundle's held-out figures into one flat JSON for ``artemis export --scores``.
+
+Open loop: the trained model's L1/ADE/FDE on the test split (the run's final validation) beside
+the constant-velocity baseline's ADE/FDE on the same cached samples. Closed form: PDMS and
+EPDMS (``artemis eval`` summaries) of ARTEMIS, constant velocity and the human trajectory.
+
+    python scripts/demo_bundle_scores.py --run RUN --cache CACHE --split test \
+        --eval artemis=EVAL/artemis --eval constant_velocity=EVAL/cv --out scores.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from artemis.model.config import ArtemisConfig
+from artemis.model.data.dataset import CachedDataset
+
+VELOCITY = slice(4, 6)  # ego status: command one-hot (4), velocity (2), acceleration (2)
+
+
+def constant_velocity_errors(cache: Path, split: str, config: ArtemisConfig) -> dict[str, float]:
+    """NAVSIM's constant-velocity plan (x = (i+1)·Δt·|v|, y = 0) against the cached targets."""
+    dataset = CachedDataset(cache, split, config.features)
+    trajectory = config.features.trajectory
+    times = (np.arange(trajectory.num_poses) + 1) * trajectory.interval_s
+    ade, fde = [], []
+    for i in range(len(dataset)):
+        sample = dataset[i]
+        speed = float(np.linalg.norm(sample["features"]["status"][VELOCITY].numpy()))
+        target = sample["targets"]["trajectory"].numpy()[:, :2]
+        plan = np.stack([times * speed, np.zeros_like(times)], axis=1)
+        error = np.linalg.norm(plan - target, axis=1)
+        ade.append(error.mean())
+        fde.append(error[-1])
+    return {"cv_ade_m": float(np.mean(ade)), "cv_fde_m": float(np.mean(fde))}
+
+
+def final_validation(run: Path) -> dict[str, float]:
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    validation = [r for r in records if r.get("kind") == "val"]
+    if not validation:
+        raise SystemExit(f"{run}/metrics.jsonl has no validation record")
+    last = validation[-1]
+    return {
+        "val_l1": last["l1"],
+        "val_ade_m": last["ade"],
+        "val_fde_m": last["fde"],
+        "val_step": float(last["step"]),
+    }
+
+
+def eval_scores(name: str, folder: Path) -> dict[str, float]:
+    means = json.loads((folder / "summary.json").read_text())["means"]
+    return {f"{name}_pdms": float(means["pdms"]), f"{name}_epdms": float(means["score"])}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--run", type=Path, required=True)
+    parser.add_argument("--cache", type=Path, required=True)
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--eval", action="append", default=[], metavar="NAME=DIR")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    config = ArtemisConfig.load(args.run / "config.json")
+    scores = final_validation(args.run) | constant_velocity_errors(args.cache, args.split, config)
+    for item in args.eval:
+        name, folder = item.split("=", 1)
+        scores |= eval_scores(name, Path(folder))
+    args.out.write_text(json.dumps(scores, indent=2) + "\n")
+    print(json.dumps(scores, indent=2))
+
+
+if __name__ == "__main__":
+    main()
