@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from artemis.model.config import ArtemisConfig
-from artemis.model.moe import default_route_mask, forced_route_mask
+from artemis.model.moe import default_route_mask, forced_route_mask, validate_route_mask
 from artemis.model.planner import AutoregressivePlanner, PlannerOutput
 from artemis.model.refinement import TrajectoryRefinement
 from artemis.model.transfuser import TransfuserPerception
@@ -68,6 +68,13 @@ class ArtemisModel(nn.Module):
         """The configured routing mode (learned / forced / command) as a route mask [B,E]."""
         return default_route_mask(self.config.planner, status, self.num_experts)
 
+    def _resolve_route_mask(self, status: Tensor, route_mask: Tensor | None) -> Tensor:
+        """The configured mask (valid by construction), or the caller's mask, validated."""
+        if route_mask is None:
+            return self.route_mask_for(status)
+        validate_route_mask(route_mask, status.shape[0], self.num_experts)
+        return route_mask
+
     def _refine(self, plan: PlannerOutput, bev_semantic: Tensor, agent_queries: Tensor) -> Tensor:
         if self.refinement is None:
             return plan.waypoints
@@ -84,7 +91,7 @@ class ArtemisModel(nn.Module):
         """route_mask [B,E] (default: ``planner.routing``), noise [B,T,3] (default: the mean)."""
         perception = self.perception(camera, lidar)
         ego = self.planner.encode_ego(status)
-        mask = self.route_mask_for(status) if route_mask is None else route_mask
+        mask = self._resolve_route_mask(status, route_mask)
         plan = self.planner(perception.bev_tokens, ego, mask, noise)
         return {
             "trajectory": self._refine(plan, perception.bev_semantic, perception.agent_queries),
@@ -115,7 +122,7 @@ class ArtemisModel(nn.Module):
         perception = self.perception(camera, lidar)
         batch, experts = camera.shape[0], self.num_experts
         ego = self.planner.encode_ego(status)
-        routed = self.route_mask_for(status) if route_mask is None else route_mask
+        routed = self._resolve_route_mask(status, route_mask)
         masks = [routed] + [
             forced_route_mask(batch, experts, e, device=camera.device) for e in range(experts)
         ]

@@ -341,12 +341,19 @@ def default_route_mask(config: PlannerConfig, status: Tensor, num_experts: int) 
     raise ValueError(f"planner.routing={config.routing!r}; expected learned, forced or command")
 
 
-def validate_route_mask(route_mask: Tensor, batch: int, num_experts: int) -> None:
-    """Eager check (outside exported graphs): shape [B,E], finite, one allowed expert per row."""
+def check_route_mask_shape(route_mask: Tensor, batch: int, num_experts: int) -> None:
+    """Static check (no host sync, safe inside ``forward``): route_mask is [B,E]."""
     if route_mask.shape != (batch, num_experts):
         raise ValueError(
             f"route_mask has shape {tuple(route_mask.shape)}, expected ({batch}, {num_experts})"
         )
+
+
+def validate_route_mask(route_mask: Tensor, batch: int, num_experts: int) -> None:
+    """Eager check of a caller-supplied mask (syncs with the device, so call it where a mask
+    enters from outside, never inside ``forward``): shape [B,E], finite, one allowed expert
+    per row."""
+    check_route_mask_shape(route_mask, batch, num_experts)
     if not torch.isfinite(route_mask).all():
         raise ValueError("route_mask contains non-finite values")
     empty = (route_mask <= 0).all(dim=-1)

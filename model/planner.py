@@ -37,7 +37,7 @@ from torch import Tensor, nn
 
 from artemis.core.config import STATUS_DIM
 from artemis.model.config import PlannerConfig
-from artemis.model.moe import DISPATCH_MODES, build_moe, validate_route_mask
+from artemis.model.moe import DISPATCH_MODES, build_moe, check_route_mask_shape
 
 _NEG = -1e9
 _CONTEXT_PREFIX = 2  # TE_t and Q_s precede the planning queries in C_t
@@ -246,7 +246,11 @@ class AutoregressivePlanner(nn.Module):
     def forward(
         self, bev_tokens: Tensor, ego_query: Tensor, route_mask: Tensor, noise: Tensor | None
     ) -> PlannerOutput:
-        """The T-step plan. noise [B,T,3] or None (the mean at every step)."""
+        """The T-step plan. noise [B,T,3] or None (the mean at every step).
+
+        Only shapes are checked here (no host sync); mask values are checked where a mask
+        enters from outside (:func:`artemis.model.moe.validate_route_mask`).
+        """
         batch, steps = bev_tokens.shape[0], self.config.num_steps
         if bev_tokens.ndim != 3 or bev_tokens.shape[2] != self.config.d_model:
             raise ValueError(
@@ -256,7 +260,7 @@ class AutoregressivePlanner(nn.Module):
             noise = bev_tokens.new_zeros(batch, steps, 3)
         if noise.shape != (batch, steps, 3):
             raise ValueError(f"noise must be [{batch},{steps},3], got {tuple(noise.shape)}")
-        validate_route_mask(route_mask, batch, self.num_experts)
+        check_route_mask_shape(route_mask, batch, self.num_experts)
         if not self.config.autoregressive:
             return self.one_shot(bev_tokens, ego_query, route_mask, noise)
         queries = self.initial_queries(batch)

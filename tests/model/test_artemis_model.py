@@ -101,6 +101,20 @@ def test_forced_route_mask_input_routes_every_step_to_that_expert() -> None:
     assert torch.all(out["topk_indices"][..., 0] == 3)
 
 
+def test_caller_route_masks_are_validated_at_the_entry_points() -> None:
+    model = _model().eval()
+    batch = _batch(model, 2)
+    empty_row = torch.tensor([[1.0, 0, 0, 0, 0], [0, 0, 0, 0, 0]])
+    with torch.no_grad():
+        for entry in (model, model.propose):
+            with pytest.raises(ValueError, match=r"rows \[1\] allow no expert"):
+                entry(*batch, route_mask=empty_row)
+            with pytest.raises(ValueError, match="non-finite"):
+                entry(*batch, route_mask=torch.full((2, 5), float("nan")))
+            with pytest.raises(ValueError, match="shape"):
+                entry(*batch, route_mask=torch.ones(2, 4))
+
+
 def _ablations() -> dict[str, ArtemisConfig]:
     p, r = DEMO.planner, DEMO.refinement
     return {
