@@ -34,6 +34,7 @@ from torch import Tensor, nn
 
 from artemis.core.config import STATUS_DIM
 from artemis.core.manifest import GRAPH_IO
+from artemis.model.planner import DecoderStep
 
 DEFAULT_OPSET = 18
 MIN_OPSET = 18
@@ -64,32 +65,6 @@ class PerceptionGraph(nn.Module):
             out.agent_states,
             out.agent_logits,
             out.agent_queries,
-        )
-
-
-class DecoderStepGraph(nn.Module):
-    def __init__(self, model: nn.Module) -> None:
-        super().__init__()
-        self.planner = model.planner
-
-    def forward(
-        self,
-        bev_tokens: Tensor,
-        ego_query: Tensor,
-        queries: Tensor,
-        step: Tensor,
-        route_mask: Tensor,
-        noise: Tensor,
-    ) -> tuple[Tensor, ...]:
-        out = self.planner.step(bev_tokens, ego_query, queries, step, route_mask, noise)
-        return (
-            out.next_queries,
-            out.mu,
-            out.sigma,
-            out.waypoint,
-            out.router_weights,
-            out.topk_indices,
-            out.query,
         )
 
 
@@ -227,7 +202,7 @@ def export_graphs(model: nn.Module, out_dir: Path, opset: int = DEFAULT_OPSET) -
     examples = example_inputs(model)
     wrappers = {
         "perception": PerceptionGraph(model),
-        "decoder_step": DecoderStepGraph(model),
+        "decoder_step": DecoderStep(model.planner),
         "refinement": RefinementGraph(model),
     }
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -281,7 +281,10 @@ class AutoregressivePlanner(nn.Module):
 
 
 class DecoderStep(nn.Module):
-    """``planner.step`` as a module (for ``torch.export`` / ONNX): returns the StepOutput tuple."""
+    """``planner.step`` as a module: the wrapper ``decoder_step.onnx`` is exported from.
+
+    Returns the :class:`StepOutput` fields as a plain tuple (the graph's output order).
+    """
 
     def __init__(self, planner: AutoregressivePlanner) -> None:
         super().__init__()
@@ -295,5 +298,5 @@ class DecoderStep(nn.Module):
         step: Tensor,
         route_mask: Tensor,
         noise: Tensor,
-    ) -> StepOutput:
-        return self.planner.step(bev_tokens, ego_query, queries, step, route_mask, noise)
+    ) -> tuple[Tensor, ...]:
+        return tuple(self.planner.step(bev_tokens, ego_query, queries, step, route_mask, noise))

@@ -178,6 +178,7 @@ def test_decoder_step_exports_without_graph_breaks() -> None:
     queries = planner.initial_queries(2).detach().clone()
     mask = torch.ones(2, 5)
     args = (bev, ego, queries, torch.tensor(2), mask, torch.zeros(2, 3))
+    # DecoderStep is the wrapper export_graphs writes decoder_step.onnx from
     exported = torch.export.export(DecoderStep(planner), args, strict=True)
     module = exported.module()
     # the step index is a real input: another step and noise give the eager result
