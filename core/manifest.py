@@ -21,6 +21,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from artemis.core.config import DRIVING_COMMANDS
+
 MANIFEST_FILE = "manifest.json"
 MANIFEST_FORMAT = 1
 GRAPH_NAMES: tuple[str, ...] = ("perception", "decoder_step", "refinement")
@@ -133,6 +135,13 @@ class ExpertLayout(_Strict):
             )
         if self.top_k > self.num_private:
             raise ValueError(f"top_k {self.top_k} exceeds num_private {self.num_private}")
+        missing = [c for c in DRIVING_COMMANDS if c not in self.command_to_expert]
+        unknown = sorted(set(self.command_to_expert) - set(DRIVING_COMMANDS))
+        if missing or unknown:
+            raise ValueError(
+                f"command_to_expert must map exactly the commands {list(DRIVING_COMMANDS)}; "
+                f"missing {missing}, unknown {unknown}"
+            )
         bad = {c: i for c, i in self.command_to_expert.items() if not 0 <= i < self.num_private}
         if bad:
             raise ValueError(f"command_to_expert points outside 0..{self.num_private - 1}: {bad}")

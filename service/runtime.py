@@ -38,6 +38,7 @@ from artemis.core.manifest import (
 
 POSE_DIM = 3  # x, y, heading
 NUM_COMMANDS = len(DRIVING_COMMANDS)
+ROUTING_MODES: tuple[str, ...] = ("learned", "forced", "command")  # model/config.py RoutingMode
 
 
 @dataclass
@@ -109,6 +110,31 @@ def _static_dim(spec: GraphSpec, tensor: str, axis: int) -> int:
     return dim
 
 
+def _routing(manifest: Manifest) -> tuple[str, int | None]:
+    """The routing mode and (for forced routing) the forced expert from
+    ``model_config.planner``, the resolved model config; a missing or invalid field is a
+    :class:`BundleError`, never a silent default."""
+    planner = manifest.config.get("planner")
+    if not isinstance(planner, Mapping):
+        raise BundleError("manifest model_config has no planner section (routing is unknown)")
+    routing = planner.get("routing")
+    if routing not in ROUTING_MODES:
+        raise BundleError(
+            f"manifest model_config.planner.routing must be one of {list(ROUTING_MODES)}, "
+            f"got {routing!r}"
+        )
+    if routing != "forced":
+        return routing, None
+    forced = planner.get("forced_expert")
+    valid = isinstance(forced, int) and not isinstance(forced, bool)
+    if not valid or not 0 <= forced < manifest.experts.num_private:
+        raise BundleError(
+            "manifest model_config.planner.forced_expert must be an expert index in "
+            f"0..{manifest.experts.num_private - 1} for forced routing, got {forced!r}"
+        )
+    return routing, forced
+
+
 class PlannerRuntime:
     """Loads a bundle into onnxruntime (CPU) and plans: see the module docstring."""
 
@@ -136,15 +162,14 @@ class PlannerRuntime:
                 raise BundleError(f"onnxruntime cannot load {spec.file}: {exc}") from exc
             _check_session(name, session, spec)
             self.sessions[name] = session
-        planner: Mapping[str, Any] = self.manifest.config.get("planner", {})
         experts = self.manifest.experts
         self.num_experts = experts.num_private
         self.top_k = experts.top_k
         self.num_steps = self.manifest.trajectory.num_poses
-        self.routing = str(planner.get("routing", "learned"))
-        self.forced_expert = int(planner.get("forced_expert", 0))
+        self.routing, self.forced_expert = _routing(self.manifest)
+        # The manifest's ExpertLayout validator guarantees every driving command is mapped.
         self.command_to_expert = np.array(
-            [experts.command_to_expert.get(c, 0) for c in DRIVING_COMMANDS], dtype=np.int64
+            [experts.command_to_expert[c] for c in DRIVING_COMMANDS], dtype=np.int64
         )
         perception = self.manifest.graphs.perception
         self.camera_shape = tuple(_static_dim(perception, "camera", a) for a in (1, 2, 3))

@@ -114,6 +114,14 @@ def test_invalid_json_is_reported(bundle: Path) -> None:
         (lambda d: d["precision"].update(perception="fp8"), r"precision\.perception"),
         (lambda d: d["experts"].update(top_k=9), r"top_k 9 exceeds num_private 5"),
         (lambda d: d["experts"]["command_to_expert"].update(left=7), r"command_to_expert"),
+        (
+            lambda d: d["experts"]["command_to_expert"].pop("unknown"),
+            r"command_to_expert must map exactly.*missing \['unknown'\]",
+        ),
+        (
+            lambda d: d["experts"]["command_to_expert"].update(reverse=0),
+            r"unknown \['reverse'\]",
+        ),
         (lambda d: d.update(surprise=1), r"surprise: Extra inputs are not permitted"),
         (lambda d: d["graphs"]["perception"].update(file="../x.onnx"), r"plain name"),
         (lambda d: d.update(format=99), r"unsupported manifest format 99"),
