@@ -8,8 +8,11 @@ Defaults follow NAVSIM's Transfuser (reference/navsim.md §3).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+import types
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -101,19 +104,43 @@ class FeatureConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FeatureConfig:
-        return cls(
-            camera=_build(CameraConfig, data.get("camera", {})),
-            lidar=_build(LidarConfig, data.get("lidar", {})),
-            trajectory=_build(TrajectoryConfig, data.get("trajectory", {})),
-            target=_build(TargetConfig, data.get("target", {})),
-        )
+        return dataclass_from_dict(cls, data)
 
 
-def _build(cls: type, data: dict[str, Any]) -> Any:
-    """Build a flat frozen dataclass from a dict, rejecting unknown keys with a clear message."""
+def dataclass_from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
+    """Recursively build a (frozen) dataclass from a JSON-style dict.
+
+    Nested dataclass fields are built from nested dicts, lists become tuples where the field
+    is a tuple (JSON has no tuples), missing keys keep their defaults, and an unknown key is
+    rejected with its dotted path (e.g. ``ArtemisConfig.planner``).
+    """
+    where = path or cls.__name__
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a dict, got {type(data).__name__}")
     known = {f.name for f in fields(cls)}
     unknown = set(data) - known
     if unknown:
-        raise ValueError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}")
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        raise ValueError(f"{where}: unknown field(s) {sorted(unknown)}")
+    hints = get_type_hints(cls)
+    values: dict[str, Any] = {}
+    for name, value in data.items():
+        hint = hints[name]
+        if isinstance(hint, type) and is_dataclass(hint) and not isinstance(value, hint):
+            values[name] = dataclass_from_dict(hint, value, f"{where}.{name}")
+        elif isinstance(value, list) and _is_tuple_hint(hint):
+            values[name] = _as_tuple(value)
+        else:
+            values[name] = value
     return cls(**values)
+
+
+def _is_tuple_hint(hint: Any) -> bool:
+    """``tuple[...]``, or a union (``tuple[...] | None``) with a tuple member."""
+    origin = get_origin(hint)
+    if origin in (Union, types.UnionType):
+        return any(_is_tuple_hint(arg) for arg in get_args(hint))
+    return hint is tuple or origin is tuple
+
+
+def _as_tuple(value: Any) -> Any:
+    return tuple(_as_tuple(v) for v in value) if isinstance(value, list) else value

@@ -7,11 +7,17 @@ config (``to_dict``). Ablations used by the paper's tables are fields here, not 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, get_type_hints
+from typing import Any, Literal
 
-from artemis.core.config import CameraConfig, FeatureConfig, LidarConfig, TargetConfig
+from artemis.core.config import (
+    CameraConfig,
+    FeatureConfig,
+    LidarConfig,
+    TargetConfig,
+    dataclass_from_dict,
+)
 
 Dispatch = Literal["batch-reallocation", "dense", "per-sample"]
 RoutingMode = Literal["learned", "forced", "command"]
@@ -166,7 +172,7 @@ class ArtemisConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ArtemisConfig:
-        return _from_dict(cls, data)
+        return dataclass_from_dict(cls, data)
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
@@ -177,25 +183,6 @@ class ArtemisConfig:
 
     def replace(self, **changes: Any) -> ArtemisConfig:
         return replace(self, **changes)
-
-
-def _from_dict(cls: type, data: dict[str, Any]) -> Any:
-    """Recursively build a (frozen) dataclass, rejecting unknown keys with the dotted path."""
-    hints = get_type_hints(cls)
-    known = {f.name for f in fields(cls)}
-    unknown = set(data) - known
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown config field(s) {sorted(unknown)}")
-    values: dict[str, Any] = {}
-    for name, value in data.items():
-        hint = hints[name]
-        if is_dataclass(hint) and isinstance(value, dict):
-            values[name] = _from_dict(hint, value)
-        elif isinstance(value, list):
-            values[name] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
-        else:
-            values[name] = value
-    return cls(**values)
 
 
 def paper_config() -> ArtemisConfig:

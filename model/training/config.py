@@ -16,9 +16,11 @@ end-to-end stage. Where the paper is silent:
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
+
+from artemis.core.config import dataclass_from_dict
 
 Schedule = Literal["cosine", "constant"]
 Device = Literal["cpu", "cuda"]
@@ -82,11 +84,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"TrainConfig: unknown field(s) {sorted(unknown)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        return dataclass_from_dict(cls, data)
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:

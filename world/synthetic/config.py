@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from artemis.core.config import dataclass_from_dict
+
 # nuPlan locations, their map versions (reference/nuplan-maps.md §2), UTM EPSG and the local
 # origin (metres) where synthetic tiles are laid out.
 LOCATIONS: dict[str, dict[str, Any]] = {
@@ -196,16 +198,7 @@ class WorldConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> WorldConfig:
-        parts = {"road": RoadConfig, "traffic": TrafficConfig, "ego": EgoConfig}
-        parts |= {"command": CommandConfig, "sensors": SensorConfig}
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"WorldConfig: unknown field(s) {sorted(unknown)}")
-        values: dict[str, Any] = {}
-        for key, value in data.items():
-            values[key] = _build(parts[key], value) if key in parts else _tuple(value)
-        return cls(**values)
+        return dataclass_from_dict(cls, data)
 
     def with_image_size(self, width: int, height: int) -> WorldConfig:
         """A copy with another raw camera image size (intrinsics scale with it)."""
@@ -217,15 +210,3 @@ class WorldConfig:
         return WorldConfig(
             **{**{f.name: getattr(self, f.name) for f in fields(self)}, "sensors": sensors}
         )
-
-
-def _tuple(value: Any) -> Any:
-    return tuple(_tuple(v) for v in value) if isinstance(value, list) else value
-
-
-def _build(cls: type, data: dict[str, Any]) -> Any:
-    known = {f.name for f in fields(cls)}
-    unknown = set(data) - known
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}")
-    return cls(**{k: _tuple(v) for k, v in data.items()})
