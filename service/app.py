@@ -23,7 +23,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from artemis.core.config import DRIVING_COMMANDS
-from artemis.core.manifest import Manifest, bundle_digest, load_bundle_manifest
+from artemis.core.manifest import Manifest
 from artemis.service.admission import AdmissionController
 from artemis.service.batching import MicroBatcher
 from artemis.service.cpu import available_cpus, intra_op_threads
@@ -74,16 +74,17 @@ class ServiceState:
     started_at: float = field(default_factory=time.time)
 
     def start(self, runtime_factory: RuntimeFactory) -> None:
-        """Verify the bundle and create the runtime (raises ``BundleError`` on a bad bundle)."""
+        """Create the runtime, which verifies the bundle once (``BundleError`` on a bad one);
+        the manifest and digest are the runtime's."""
         s = self.settings
         bundle = s.bundle_dir
-        self.manifest = load_bundle_manifest(bundle, verify=True)
-        self.digest = bundle_digest(bundle)
         cpus = available_cpus()
         concurrent_runs = 1 if s.batch_max > 1 else s.workers
         intra = intra_op_threads(cpus, concurrent_runs, s.threads)
         self.threads = {"available_cpus": cpus, "intra_op": intra, "runs": concurrent_runs}
         self.runtime = runtime_factory(bundle, intra_op_threads=intra, inter_op_threads=1)
+        self.manifest = self.runtime.manifest
+        self.digest = self.runtime.digest
         experts = self.manifest.experts
         self.diagnostics = RoutingDiagnostics(
             experts.names, self.manifest.trajectory.num_poses, DRIVING_COMMANDS

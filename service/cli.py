@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+from functools import partial
 from pathlib import Path
 
 from artemis.core.manifest import BundleError, load_bundle_manifest
@@ -62,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     import uvicorn
 
     from artemis.service.app import create_app
+    from artemis.service.runtime import PlannerRuntime
 
     try:
         settings = resolve_settings(list(sys.argv[1:] if argv is None else argv))
@@ -84,7 +86,9 @@ def main(argv: list[str] | None = None) -> int:
         if server is not None:
             server.should_exit = True
 
-    app = create_app(settings, on_fatal=on_fatal)
+    # The bundle was verified just above (for the one-line refusal); the runtime need not
+    # hash it again.
+    app = create_app(settings, partial(PlannerRuntime, verify=False), on_fatal=on_fatal)
     config = uvicorn.Config(
         app,
         host=settings.host,

@@ -33,6 +33,7 @@ class Runtime(Protocol):
     """What the service needs of ``artemis.service.runtime.PlannerRuntime``."""
 
     manifest: Manifest
+    digest: str
     feature_config: FeatureConfig
 
     def warmup(self) -> Any: ...
