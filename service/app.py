@@ -268,9 +268,12 @@ def create_app(
         except ApiError:
             raise
         except Exception as exc:
+            # The details stay in the log (found by the request id); the client gets no internals.
             log.exception("planning failed", extra={"request_id": request_id})
             raise ApiError(
-                500, "runtime_error", f"planning failed: {type(exc).__name__}: {exc}"
+                500,
+                "runtime_error",
+                f"planning failed (internal error); see the server log for request {request_id}",
             ) from exc
 
     @app.get("/experts", tags=["planner"], responses={503: {"model": ErrorResponse}})

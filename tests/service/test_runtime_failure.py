@@ -9,6 +9,7 @@ warm-up (routed + 5 proposals + 1 sample = 7 runs) and such requests succeed, a 
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from collections.abc import Iterator
@@ -22,6 +23,7 @@ from service_bundle import BundleFiles, plan_body
 
 from artemis.core.manifest import sha256_file
 from artemis.service.app import create_app
+from artemis.service.logging import LOGGER_NAME
 from artemis.service.settings import ServiceSettings
 
 RUNS_THAT_WORK = 7
@@ -73,13 +75,18 @@ def client(
 
 
 def test_runtime_failure_is_a_500_for_that_request_only(
-    client: TestClient, scene_dir: Path
+    client: TestClient, scene_dir: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    failed = client.post("/plan", json=plan_body(scene_dir), headers={"X-Request-ID": "boom"})
+    with caplog.at_level(logging.ERROR, logger=LOGGER_NAME):
+        failed = client.post("/plan", json=plan_body(scene_dir), headers={"X-Request-ID": "boom"})
     assert failed.status_code == 500
     error = failed.json()["error"]
     assert error["code"] == "runtime_error" and error["request_id"] == "boom"
-    assert "planning failed" in error["message"]
+    assert "planning failed" in error["message"] and "boom" in error["message"]
+    # onnxruntime's exception text is logged with the request id, never sent to the client.
+    assert "Reshape" not in error["message"] and "Error" not in error["message"]
+    logged = [r for r in caplog.records if getattr(r, "request_id", None) == "boom"]
+    assert logged and logged[0].exc_info is not None and "Reshape" in caplog.text
     assert client.get("/healthz").status_code == 200
     ok = client.post("/plan", json=plan_body(scene_dir, proposals=True, samples=1, seed=0))
     assert ok.status_code == 200, ok.text
