@@ -47,6 +47,32 @@ def encode_image(image: Any, fmt: str = "JPEG", quality: int = 95) -> str:
     return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
+def _pcd_dtype(path: str | Path, header: Mapping[str, list[str]]) -> np.dtype:
+    """The record dtype of a pcd header: one scalar per field (``COUNT`` 1, the PCD default)."""
+    missing = [k for k in ("FIELDS", "SIZE", "TYPE", "POINTS") if k not in header]
+    if missing:
+        raise ValueError(f"{path}: pcd header lacks {missing}")
+    names, sizes, types = header["FIELDS"], header["SIZE"], header["TYPE"]
+    counts = header.get("COUNT", ["1"] * len(names))
+    if not len(names) == len(sizes) == len(types) == len(counts):
+        raise ValueError(
+            f"{path}: pcd header has {len(names)} FIELDS but {len(sizes)} SIZE, "
+            f"{len(types)} TYPE and {len(counts)} COUNT entries"
+        )
+    fields = []
+    for name, size, kind, count in zip(names, sizes, types, counts, strict=True):
+        if count != "1":
+            raise ValueError(f"{path}: pcd field {name!r} has COUNT {count}; only 1 is supported")
+        code = _PCD_TYPES.get((kind.upper(), int(size) if size.isdigit() else -1))
+        if code is None:
+            raise ValueError(
+                f"{path}: pcd field {name!r} has TYPE {kind} SIZE {size}, which is not one of "
+                f"{sorted(f'{t}{n}' for t, n in _PCD_TYPES)}"
+            )
+        fields.append((name, code))
+    return np.dtype(fields)
+
+
 def read_pcd(path: str | Path) -> np.ndarray:
     """Points [N, C] float32 from a binary ``.pcd`` (nuPlan's MergedPointCloud layout)."""
     data = Path(path).read_bytes()
@@ -66,8 +92,8 @@ def read_pcd(path: str | Path) -> np.ndarray:
             break
     if header.get("DATA") != ["binary"]:
         raise ValueError(f"{path}: only binary pcd is supported, got DATA {header.get('DATA')}")
-    names, sizes, types = header["FIELDS"], header["SIZE"], header["TYPE"]
-    dtype = np.dtype([(n, _PCD_TYPES[(t, int(s))]) for n, s, t in zip(names, sizes, types)])
+    dtype = _pcd_dtype(path, header)
+    names = list(dtype.names or ())
     count = int(header["POINTS"][0])
     if len(data) - offset < count * dtype.itemsize:
         raise ValueError(f"{path}: truncated pcd: {count} points announced")
