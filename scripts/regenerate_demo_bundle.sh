@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerate bundles/artemis-demo from scratch: data -> cache -> train -> evaluate -> export.
 # Every knob is an environment variable; the defaults are the shipped demo bundle's (about
-# 40 min of wall time on 2 CPU cores: ~15 min data, ~3 min cache, ~25 min training, ~5 min eval).
+# 45 min of wall time on an otherwise idle 2-core machine: ~20 min data, ~3 min cache,
+# ~17 min training at ~0.5 s/step, ~5 min evaluation and export).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -17,8 +18,8 @@ TEST_SCENES=${TEST_SCENES:-40}
 TRAIN_SEED=${TRAIN_SEED:-1}
 TEST_SEED=${TEST_SEED:-2}
 WORKERS=${WORKERS:-2}
-STEPS_PERCEPTION=${STEPS_PERCEPTION:-1000}
-STEPS_E2E=${STEPS_E2E:-3000}
+STEPS_PERCEPTION=${STEPS_PERCEPTION:-600}
+STEPS_E2E=${STEPS_E2E:-1400}
 BATCH_SIZE=${BATCH_SIZE:-16}
 SEED=${SEED:-0}
 
@@ -36,7 +37,7 @@ done
 step "3/5 staged training -> $RUN"
 "$BIN/artemis" train --data "$DATA" --split train --val-split test --config demo --out "$RUN" \
   --cache "$CACHE" --steps-perception "$STEPS_PERCEPTION" --steps-e2e "$STEPS_E2E" \
-  --batch-size "$BATCH_SIZE" --seed "$SEED" --val-every 500 --no-progress \
+  --batch-size "$BATCH_SIZE" --seed "$SEED" --val-every 350 --checkpoint-every 100 --no-progress \
   $( [ -f "$RUN/checkpoints/last.pt" ] && echo --resume )
 "$BIN/artemis" train plot "$RUN"
 
