@@ -30,8 +30,8 @@ def constant_velocity_errors(cache: Path, split: str, config: ArtemisConfig) -> 
     ade, fde = [], []
     for i in range(len(dataset)):
         sample = dataset[i]
-        speed = float(np.linalg.norm(sample["features"]["status"][VELOCITY].numpy()))
-        target = sample["targets"]["trajectory"].numpy()[:, :2]
+        speed = float(np.linalg.norm(sample["status"][VELOCITY].numpy()))
+        target = sample["trajectory"].numpy()[:, :2]
         plan = np.stack([times * speed, np.zeros_like(times)], axis=1)
         error = np.linalg.norm(plan - target, axis=1)
         ade.append(error.mean())
