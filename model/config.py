@@ -141,8 +141,10 @@ class LossConfig:
 
     The Hungarian costs are navsim Transfuser's (10·BCE + 1·L1 on x, y).
     ``initial_trajectory_l1`` (paper silent): extra L1 weight, inside L_traj, on the
-    autoregressive means before refinement; 0 because the paper names a single planning L1
-    and the NLL already supervises those means.
+    autoregressive means before refinement. 1: with only the NLL (weight 0.2, divided by a
+    learned σ² that starts metres wide) the means barely learned in the demo run and the
+    refinement alone carried the plan, straight ahead; supervising every stage's output is
+    also what DiffusionDrive does for its decoder layers. 0 keeps the paper's single L1.
     """
 
     perception: LossWeights = field(
@@ -155,7 +157,7 @@ class LossConfig:
     )
     hungarian_class_cost: float = 10.0
     hungarian_box_cost: float = 1.0
-    initial_trajectory_l1: float = 0.0
+    initial_trajectory_l1: float = 1.0
 
 
 @dataclass(frozen=True)

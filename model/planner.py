@@ -86,21 +86,29 @@ class EncoderLayer(nn.Module):
 
 
 class GaussianHead(nn.Module):
-    """MLP: query [B,...,D] -> μ, σ [B,...,3] for (x, y, heading)."""
+    """MLP: query [B,...,D] -> μ, σ [B,...,3] for (x, y, heading).
 
-    def __init__(self, d_model: int, hidden: int, min_sigma: float) -> None:
+    x, y and their σ come out in units of ``scale`` (``PlannerConfig.waypoint_scale``, 32 m as
+    Transfuser's tanh·32 agent head): a freshly initialised layer then spans tens of metres, where
+    raw metres would take thousands of Adam steps to reach a 4 s waypoint at speed.
+    """
+
+    def __init__(
+        self, d_model: int, hidden: int, min_sigma: float, scale: tuple[float, float, float]
+    ) -> None:
         super().__init__()
         self.mlp = nn.Sequential(
             nn.Linear(d_model, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU()
         )
         self.out = nn.Linear(hidden, 6)
         self.min_sigma = min_sigma
+        self.register_buffer("scale", torch.tensor(scale), persistent=False)
 
     def forward(self, query: Tensor) -> tuple[Tensor, Tensor]:
         raw = self.out(self.mlp(query))
         xy, heading, raw_sigma = raw[..., :2], raw[..., 2:3], raw[..., 3:]
-        mu = torch.cat([xy, math.pi * torch.tanh(heading)], dim=-1)
-        sigma = nn.functional.softplus(raw_sigma) + self.min_sigma
+        mu = torch.cat([xy * self.scale[:2], math.pi * torch.tanh(heading)], dim=-1)
+        sigma = nn.functional.softplus(raw_sigma) * self.scale + self.min_sigma
         return mu, sigma
 
 
@@ -131,7 +139,7 @@ class AutoregressivePlanner(nn.Module):
         )
         self.encoder_norm = nn.LayerNorm(d)
         self.moe = build_moe(config)
-        self.head = GaussianHead(d, config.head_hidden, config.min_sigma)
+        self.head = GaussianHead(d, config.head_hidden, config.min_sigma, config.waypoint_scale)
         self.waypoint_embed = nn.Linear(3, d) if config.waypoint_feedback == "embed" else None
         causal = torch.triu(torch.full((steps, steps), _NEG), diagonal=1)
         self.register_buffer("causal_mask", causal, persistent=False)

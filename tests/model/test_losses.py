@@ -164,10 +164,12 @@ def test_stage_weights_combine_the_terms() -> None:
 def test_initial_trajectory_l1_is_configurable() -> None:
     predictions, targets = perfect_batch()
     predictions["mu"] = predictions["mu"] + 0.4
-    base = ArtemisLoss(LossConfig(), "end_to_end")(predictions, targets)[1]["trajectory"]
+    final_only = ArtemisLoss(replace(LossConfig(), initial_trajectory_l1=0.0), "end_to_end")
     with_initial = ArtemisLoss(replace(LossConfig(), initial_trajectory_l1=0.5), "end_to_end")
-    assert base == pytest.approx(0.0, abs=1e-7)
+    assert final_only(predictions, targets)[1]["trajectory"] == pytest.approx(0.0, abs=1e-7)
     assert with_initial(predictions, targets)[1]["trajectory"] == pytest.approx(0.2, rel=1e-5)
+    default = ArtemisLoss(LossConfig(), "end_to_end")(predictions, targets)[1]["trajectory"]
+    assert default == pytest.approx(0.4, rel=1e-5)
 
 
 def test_gaussian_nll_wraps_heading_and_matches_torch() -> None:
