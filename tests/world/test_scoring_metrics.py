@@ -2,7 +2,8 @@
 
 A straight road along +x: roadblock y ∈ [-4, 4] holding one on-route lane y ∈ [-4, 4]; the
 centerline is y = 0. States are built analytically (10 Hz, 4 s) and fed to the PDM scorer,
-except for the human-filter case, which goes through the full score_trajectory path.
+except for the human-filter and PDMS cases, which go through the full score_trajectory path.
+Objects are observed over 4 s (v2) and 5 s (PDMS v1.1's observation).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from artemis.world.scoring.pdm_score import score_trajectory
 
 CFG = ScoringConfig()
 T = np.arange(41) * 0.1
+T_V1 = np.arange(51) * 0.1
 ROAD = shapely.box(-100.0, -4.0, 300.0, 4.0)
 
 
@@ -43,10 +45,9 @@ def states(x: np.ndarray, y: np.ndarray | float = 0.0, ax: np.ndarray | float = 
     return out
 
 
-def context(objects=(), lights=()) -> ScoreContext:
-    """``objects``: (token, kind, velocity, length, width, x(t)) moving along y = 0."""
+def _observation(times: np.ndarray, objects, lights) -> Observation:
     frames = []
-    for t in T:
+    for t in times:
         tokens, polys = [], []
         for token, _, _, length, width, x_of_t in objects:
             tokens.append(token)
@@ -56,9 +57,20 @@ def context(objects=(), lights=()) -> ScoreContext:
             polys.append(poly)
         frames.append(OccupancyFrame(tokens, polys))
     tracked = {o[0]: TrackedObject(o[0], o[1], 0.0, o[2]) for o in objects}
+    return Observation(frames, tracked)
+
+
+def context(objects=(), lights=()) -> ScoreContext:
+    """``objects``: (token, kind, velocity, length, width, x(t)) moving along y = 0."""
     dmap = DrivableMap(["rb", "lane"], [LAYER_ROADBLOCK, LAYER_LANE], [ROAD, ROAD])
     centerline = Path(np.array([[-100.0, 0.0, 0.0], [300.0, 0.0, 0.0]]))
-    return ScoreContext(Observation(frames, tracked), centerline, ["lane"], dmap)
+    return ScoreContext(
+        _observation(T, objects, lights),
+        centerline,
+        ["lane"],
+        dmap,
+        pdms_observation=_observation(T_V1, objects, lights),
+    )
 
 
 def score(ego: np.ndarray | list[np.ndarray], ctx: ScoreContext, cfg=CFG) -> dict:
@@ -104,6 +116,34 @@ def test_time_to_collision_violation_without_collision():
     assert out["time_to_collision_within_bound"] == 0.0
     far = ("parked", "vehicle", (0.0, 0.0), 4.0, 2.0, lambda t: 30.0)
     assert score(braking, context([far]))["time_to_collision_within_bound"] == 1.0
+
+
+def test_pdms_ttc_checks_every_step_against_the_5s_observation():
+    # Cruising at 10 m/s, the front bumper reaches 44.05 m at 4 s; a car parked with its rear at
+    # 48 m is never hit. v2 projects the box 0.9 s ahead from steps 0..31 only (front <= 44.05 m);
+    # v1.1 does so from every step 0..40, and from 3.5 s on the projection reaches 48 m.
+    parked = ("parked", "vehicle", (0.0, 0.0), 4.0, 2.0, lambda t: 50.0)
+    out = score(CRUISE, context([parked]))
+    assert out["no_at_fault_collisions"] == 1.0
+    assert out["time_to_collision_within_bound"] == 1.0
+    assert out["time_to_collision_within_bound_v1"] == 0.0
+    cleared = ("parked", "vehicle", (0.0, 0.0), 4.0, 2.0, lambda t: 56.0)  # rear at 54 > 53.05
+    assert score(CRUISE, context([cleared]))["time_to_collision_within_bound_v1"] == 1.0
+    short = dataclasses.replace(context([parked]), pdms_observation=_observation(T, [parked], []))
+    with pytest.raises(ValueError, match="needs an observation of 50 steps, it has 41"):
+        score(CRUISE, short)
+
+
+def test_pdms_columns_use_the_v1_ttc():
+    plan = np.column_stack([10.0 * np.arange(1, 9) * 0.5, np.zeros(8), np.zeros(8)])
+    parked = ("parked", "vehicle", (0.0, 0.0), 4.0, 2.0, lambda t: 50.0)
+    cache = _cache(plan, context([parked]))
+    row = score_trajectory(cache, plan, CFG)
+    assert row["time_to_collision_within_bound"] == 1.0
+    assert row["pdms_time_to_collision_within_bound"] == 0.0
+    stale = _cache(plan, dataclasses.replace(context([parked]), pdms_observation=None))
+    with pytest.raises(ValueError, match=r"no PDMS v1\.1 observation"):
+        score_trajectory(stale, plan, CFG)
 
 
 def _with_history(ctx: ScoreContext) -> ScoreContext:
@@ -165,12 +205,13 @@ def test_extended_comfort_on_inconsistent_plans():
     assert (consistent, inconsistent) == (1.0, 0.0)
 
 
-def _cache(human_future: np.ndarray) -> MetricCache:
+def _cache(human_future: np.ndarray, ctx: ScoreContext | None = None) -> MetricCache:
     initial = np.zeros(STATE_SIZE)
     initial[VX] = 10.0
     pdm = np.zeros((51, 3))
     pdm[:, 0] = 10.0 * np.arange(51) * 0.1
-    return MetricCache("tok", "log", 0.0, initial, pdm, human_future, context())
+    ctx = context() if ctx is None else ctx
+    return MetricCache("tok", "log", 0.0, initial, pdm, human_future, ctx)
 
 
 def test_human_filter_lifts_a_metric_the_human_also_fails():

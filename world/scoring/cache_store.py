@@ -31,6 +31,9 @@ CACHE_FILE = "metric_cache.pkl"
 METADATA = "metadata"
 INDEX_FILE = "index.csv"
 CONFIG_FILE = "config.json"
+# Bumped whenever a MetricCache gains or changes content; part of config.json, so a root
+# built by an older scorer is refused. 2: the 5 s PDMS v1.1 observation (``pdms_observation``).
+CACHE_FORMAT_VERSION = 2
 LOADER_CACHE_LOGS = 4  # per-process log loaders kept (tasks arrive sorted by log)
 
 
@@ -68,7 +71,12 @@ def _fingerprint(cfg: ScoringConfig, scene_filter: SceneFilter) -> dict[str, Any
     filt = dataclasses.asdict(scene_filter)
     for key in ("log_names", "tokens", "max_scenes"):  # selection, not content
         filt.pop(key, None)
-    return json.loads(json.dumps({"scoring": dataclasses.asdict(cfg), "scene_filter": filt}))
+    fingerprint = {
+        "format_version": CACHE_FORMAT_VERSION,
+        "scoring": dataclasses.asdict(cfg),
+        "scene_filter": filt,
+    }
+    return json.loads(json.dumps(fingerprint))
 
 
 def prepare_root(root: Path, cfg: ScoringConfig, scene_filter: SceneFilter) -> None:

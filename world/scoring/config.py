@@ -137,6 +137,10 @@ class ScoringConfig:
     comfort: ComfortConfig = field(default_factory=ComfortConfig)
     # Comfort C of PDMS v1.1; set to ``ComfortConfig()`` to score C with the v2 filters.
     pdms_comfort: ComfortConfig = PDMS_V1_COMFORT
+    # PDMS v1.1's log-replay observation spans 5 s (51 maps at 10 Hz), so its TTC checks every
+    # step 0..40 (projected up to step 49); v2's 4 s observation stops TTC at step 31. Needs
+    # horizon / trajectory_interval future frames (navtest's 10).
+    pdms_observation_horizon_s: float = 5.0
     metrics: MetricConfig = field(default_factory=MetricConfig)
     pdm_closed: PDMClosedConfig = field(default_factory=PDMClosedConfig)
     trajectory_poses: int = 8

@@ -7,6 +7,8 @@ the observations. Route-roadblock correction is not applied: the route is taken 
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,13 +69,18 @@ def history_states(scene: Scene, cfg: ScoringConfig) -> np.ndarray:
 
 
 def build_metric_cache(scene: Scene, cfg: ScoringConfig, with_human: bool = True) -> MetricCache:
-    """Metric cache of one scene; it needs ``trajectory_poses`` future frames.
+    """Metric cache of one scene; it needs ``trajectory_poses`` future frames and enough for
+    the PDMS v1.1 observation (``pdms_observation_horizon_s``).
 
     ``with_human`` also scores the GT trajectory once, for the human filter.
     """
-    if scene.num_future_frames < cfg.trajectory_poses:
+    needed = max(
+        cfg.trajectory_poses, math.ceil(cfg.pdms_observation_horizon_s / cfg.trajectory_interval)
+    )
+    if scene.num_future_frames < needed:
         raise ValueError(
-            f"scene {scene.token}: scoring needs {cfg.trajectory_poses} future frames, "
+            f"scene {scene.token}: scoring needs {needed} future frames (trajectory "
+            f"{cfg.trajectory_poses}, PDMS observation {cfg.pdms_observation_horizon_s} s), "
             f"the window has {scene.num_future_frames}"
         )
     current = scene.current_index
@@ -95,6 +102,7 @@ def build_metric_cache(scene: Scene, cfg: ScoringConfig, with_human: bool = True
         list(route),
         dmap,
         history_states=history_states(scene, cfg),
+        pdms_observation=replay_observation(scene, initial, cfg, cfg.pdms_observation_horizon_s),
     )
     cache = MetricCache(
         token=scene.token,
@@ -113,12 +121,13 @@ def build_metric_cache(scene: Scene, cfg: ScoringConfig, with_human: bool = True
 def human_metrics(cache: MetricCache, cfg: ScoringConfig) -> dict[str, float]:
     """The human (GT) trajectory's filtered sub-metrics, computed once per cache.
 
-    Scored alone and without history, as the devkit does (its HC is 1 and its EP never 0).
+    Scored alone, without history or the v1.1 observation (only v2 sub-metrics are filtered), as
+    the devkit does (its HC is 1 and its EP never 0).
     """
     if cache.human_metrics is None:
         ref = reference_states(cache.initial_state, cache.human_future, cfg)
         states = simulate(ref[None], cache.initial_state, cfg.simulation, cfg.vehicle)
-        ctx = cache.context.without_history()
+        ctx = dataclasses.replace(cache.context.without_history(), pdms_observation=None)
         scores = PDMScorer(cfg).score(states, ctx)
         cache.human_metrics = {k: float(scores[k][0]) for k in FILTERED}
     return cache.human_metrics

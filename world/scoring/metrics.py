@@ -1,7 +1,9 @@
 """The PDM scorer: every sub-metric for a batch of simulated trajectories.
 
 Index conventions follow the devkit: ``states`` is [P, 41, 11] (10 Hz, 4 s), the observation
-has a frame per step, the centerline is PDM-Closed's path. Values are per proposal.
+has a frame per step, the centerline is PDM-Closed's path. Values are per proposal. PDMS v1.1's
+TTC (``time_to_collision_within_bound_v1``) is scored against the context's 5 s
+``pdms_observation`` when it has one.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ class ScoreContext:
     route_lane_ids: list[str]
     drivable_map: DrivableMap
     history_states: np.ndarray | None = None  # [H, 11] human past for history comfort
+    pdms_observation: Observation | None = None  # v1.1's longer log replay, for its TTC
 
     def without_history(self) -> ScoreContext:
         return dataclasses.replace(self, history_states=None)
@@ -77,7 +80,12 @@ class PDMScorer:
         out["traffic_light_compliance"] = self._traffic_lights()
         out["driving_direction_compliance"] = self._driving_direction()
         out["progress_raw"] = self._progress()
-        out["time_to_collision_within_bound"] = self._ttc()
+        v2_last = states.shape[1] - 1 - int(self._ttc_offsets().max())
+        out["time_to_collision_within_bound"] = self._ttc(ctx.observation, v2_last)
+        if ctx.pdms_observation is not None:
+            out["time_to_collision_within_bound_v1"] = self._ttc(
+                ctx.pdms_observation, states.shape[1] - 1
+            )
         out["lane_keeping"] = self._lane_keeping()
         out["history_comfort"] = self._history_comfort()
         dt = self.cfg.simulation.interval_length
@@ -191,10 +199,24 @@ class PDMScorer:
         end = self._ctx.centerline.project(centers[:, -1])
         return np.clip(end - start, 0.0, None)
 
-    def _ttc(self) -> np.ndarray:
-        m, obs = self.cfg.metrics, self._ctx.observation
+    def _ttc_offsets(self) -> np.ndarray:
+        m = self.cfg.metrics
+        return np.arange(0, int(m.ttc_horizon_s * 10), m.ttc_step)
+
+    def _ttc(self, obs: Observation, last: int) -> np.ndarray:
+        """TTC over steps 0..``last``, each projected box tested against ``obs`` ahead in time.
+
+        v2 stops at the last step whose projections stay inside the 4 s simulation (31); v1.1
+        checks every step (40) against its 5 s observation.
+        """
+        m = self.cfg.metrics
         dt = self.cfg.simulation.interval_length
-        offsets = np.arange(0, int(m.ttc_horizon_s * 10), m.ttc_step)
+        offsets = self._ttc_offsets()
+        needed = last + int(offsets.max()) + 1
+        if len(obs) < needed:
+            raise ValueError(
+                f"TTC up to step {last} needs an observation of {needed} steps, it has {len(obs)}"
+            )
         coords = self._coords.copy()
         coords[:, :, CENTER] = coords[:, :, FRONT_LEFT]
         speeds = np.hypot(self._states[..., VX], self._states[..., VY])
@@ -207,7 +229,6 @@ class PDMScorer:
         scores = np.ones(self._n)
         ignored = [set(obs.collided) for _ in range(self._n)]
         dmap = self._ctx.drivable_map
-        last = self._states.shape[1] - 1 - int(offsets.max())
         for t in range(last + 1):
             for k, off in enumerate(offsets):
                 frame = obs[t + int(off)]

@@ -21,7 +21,7 @@ PDMS_SOURCES = {
     "pdms_no_at_fault_collisions": "no_at_fault_collisions",
     "pdms_drivable_area_compliance": "drivable_area_compliance",
     "pdms_ego_progress": "ego_progress_v1",
-    "pdms_time_to_collision_within_bound": "time_to_collision_within_bound",
+    "pdms_time_to_collision_within_bound": "time_to_collision_within_bound_v1",
     "pdms_comfort": "comfort",
 }
 PDMS_COLUMNS = tuple(PDMS_SOURCES)
@@ -34,6 +34,11 @@ def score_trajectory(cache: MetricCache, local_poses: Any, cfg: ScoringConfig) -
     pdm_ref = poses_to_states(cache.pdm_poses[: sim_cfg.num_poses + 1])
     agent_ref = reference_states(cache.initial_state, local_poses, cfg)
     states = simulate(np.stack([pdm_ref, agent_ref]), cache.initial_state, sim_cfg, cfg.vehicle)
+    if cache.context.pdms_observation is None:
+        raise ValueError(
+            f"token {cache.token}: metric cache has no PDMS v1.1 observation (built by an older "
+            "scorer); rebuild it"
+        )
     raw = PDMScorer(cfg).score(states, cache.context)
     result: dict[str, Any] = {k: float(raw[k][1]) for k in FILTERED}
     if cfg.metrics.human_penalty_filter:

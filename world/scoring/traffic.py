@@ -46,9 +46,12 @@ def _objects(first: dict[str, Box]) -> dict[str, TrackedObject]:
     return {t: TrackedObject(t, b.kind, b.heading, (b.vx, b.vy)) for t, b in first.items()}
 
 
-def replay_observation(scene: Scene, initial_state: np.ndarray, cfg: ScoringConfig) -> Observation:
-    """Log replay at 10 Hz over the simulation horizon, from the current frame on."""
-    dt, n = cfg.simulation.interval_length, cfg.simulation.num_poses
+def replay_observation(
+    scene: Scene, initial_state: np.ndarray, cfg: ScoringConfig, horizon_s: float | None = None
+) -> Observation:
+    """Log replay at 10 Hz from the current frame over ``horizon_s`` (the simulation's if None)."""
+    dt = cfg.simulation.interval_length
+    n = cfg.simulation.num_poses if horizon_s is None else round(horizon_s / dt)
     per_frame = round(cfg.trajectory_interval / dt)
     frames_2hz = list(range(scene.current_index, len(scene.frames)))[: n // per_frame + 1]
     tracks: dict[str, list] = {}
