@@ -3,7 +3,9 @@
 Single process: ``artemis train --data DIR --split NAME --config demo --out RUN``.
 Several processes or machines: ``torchrun --nproc_per_node N -m artemis.model.train ...``
 (DDP; gloo on CPU, nccl on GPU). ``artemis train plot RUN`` draws the training curves.
-The feature cache of each split is built on first use (rank 0) under ``--cache``.
+The feature cache of each split is built on first use (rank 0) under ``--cache``; with a
+``--val-split``, validation also scores PDMS/EPDMS (rank 0) on metric caches built once under
+``--metric-cache`` (default RUN/metric-cache); ``--no-val-pdms`` turns it off.
 """
 
 from __future__ import annotations
@@ -49,6 +51,18 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=int, default=None, help="data-loader workers per rank")
     p.add_argument("--seed", type=int, default=None, help=f"default {d.seed}")
+    p.add_argument(
+        "--val-pdms",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="PDMS/EPDMS of the validation trajectories (default: on with --val-split)",
+    )
+    p.add_argument(
+        "--val-pdms-tokens", type=int, default=None, help="score the first N val tokens (all)"
+    )
+    p.add_argument(
+        "--metric-cache", default=None, help="PDMS metric cache folder (default RUN/metric-cache)"
+    )
     p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoints/last.pt")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -99,6 +113,33 @@ def ensure_cache(data: str, split: str, config: ArtemisConfig, root: Path, worke
         )
 
 
+def val_pdms_enabled(args: argparse.Namespace) -> bool:
+    """Whether validation scores PDMS/EPDMS: on by default when a --val-split is given."""
+    if args.val_pdms and not args.val_split:
+        raise ValueError("--val-pdms needs a --val-split")
+    if args.val_pdms_tokens is not None and args.val_pdms_tokens < 1:
+        raise ValueError(f"--val-pdms-tokens must be >= 1, got {args.val_pdms_tokens}")
+    return bool(args.val_split) and args.val_pdms is not False
+
+
+def build_pdms_hook(args: argparse.Namespace, progress: bool) -> Any:
+    """The val split's PDMS hook, its metric caches built (or reused) once, before training."""
+    from artemis.model.data.cache import CacheBuildConfig
+    from artemis.model.training.val_pdms import PDMSHook
+    from artemis.world.navsim.scene import SceneFilter
+
+    folder = Path(args.metric_cache) if args.metric_cache else Path(args.out) / "metric-cache"
+    return PDMSHook(
+        args.data,
+        args.val_split,
+        folder,
+        SceneFilter(**CacheBuildConfig().scene_filter_kwargs()),
+        max_tokens=args.val_pdms_tokens,
+        workers=args.cache_workers,
+        progress=progress,
+    )
+
+
 def _install_stop_handlers(trainer: Any) -> None:
     def handler(signum: int, _frame: Any) -> None:
         if getattr(trainer, "_stop_requested", False):
@@ -117,6 +158,7 @@ def run_training(args: argparse.Namespace) -> int:
 
     cfg = train_config_from_args(args)
     config = model_config_from_args(args)
+    with_pdms = val_pdms_enabled(args)
     ctx = init_distributed(cfg.device)
     try:
         root = Path(args.cache) if args.cache else Path(args.data) / "artemis-cache"
@@ -124,10 +166,13 @@ def run_training(args: argparse.Namespace) -> int:
         if ctx.is_main:
             for split in splits:
                 ensure_cache(args.data, split, config, root, args.cache_workers)
+        hooks = [build_pdms_hook(args, cfg.progress)] if with_pdms and ctx.is_main else []
         barrier(ctx)
         train_set = CachedDataset(root, args.split, config.features)
         val_set = CachedDataset(root, args.val_split, config.features) if args.val_split else None
-        trainer = Trainer(config, cfg, train_set, args.out, ctx, val_set, resume=args.resume)
+        trainer = Trainer(
+            config, cfg, train_set, args.out, ctx, val_set, resume=args.resume, hooks=hooks
+        )
         _install_stop_handlers(trainer)
         summary = trainer.run()
     finally:

@@ -3,7 +3,7 @@
 ADE/FDE are the mean/final Euclidean (x, y) errors of the 8 poses in metres; L1 is the mean
 absolute error over x, y and heading, the quantity the planning loss minimises. ``hooks`` take
 the predicted trajectories by token and return more metrics: the place for closed-form scores
-such as PDMS (``artemis.world.scoring``) once they exist.
+such as PDMS (:class:`artemis.model.training.val_pdms.PDMSHook`).
 """
 
 from __future__ import annotations

@@ -143,7 +143,7 @@ def test_cli_trains_with_a_dispatch_then_plots(cache: Path, tmp_path: Path) -> N
     run = tmp_path / "run"
     args = ["--data", str(tmp_path), "--cache", str(cache), "--split", "train"]
     args += ["--val-split", "val", "--config", "demo", "--out", str(run), "--no-progress"]
-    args += ["--steps-perception", "1", "--steps-e2e", "1", "--batch-size", "2"]
+    args += ["--steps-perception", "1", "--steps-e2e", "1", "--batch-size", "2", "--no-val-pdms"]
     assert train_cli.main([*args, "--dispatch", "per-sample", "--seed", "3"]) == 0
     config = ArtemisConfig.load(run / "config.json")
     assert config.planner.dispatch == "per-sample"
