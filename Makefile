@@ -32,7 +32,10 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# Where this workplace's podman wrapper exists (no Docker engine), the container test needs its
+# configuration (runc, cgroupfs, ulimits); .ci/run installs podman through it first.
 test: lint
+	if [ -x ../shared/tools/container-engine ]; then eval "$$(../shared/tools/container-engine env)"; fi; \
 	$(BIN)/python -m pytest -q
 
 clean:

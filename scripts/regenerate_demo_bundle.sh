@@ -42,16 +42,21 @@ step "3/5 staged training -> $RUN"
 "$BIN/artemis" train plot "$RUN"
 
 step "4/5 evaluate on the held-out test split (PDMS / EPDMS, open-loop ADE/FDE)"
-"$BIN/artemis" eval --checkpoint "$RUN/checkpoints/end_to_end.pt" --data "$DATA" --split test --out "$EVAL/artemis" --workers "$WORKERS" --no-progress
-for planner in constant-velocity human; do
-  "$BIN/artemis" eval --planner "$planner" --data "$DATA" --split test --out "$EVAL/$planner" --workers "$WORKERS" --no-progress
+METRIC_CACHE=${METRIC_CACHE:-$WORK/metric-cache}
+"$BIN/artemis" eval --checkpoint "$RUN/checkpoints/end_to_end.pt" --data "$DATA" --split test --out "$EVAL/artemis" \
+  --cache "$METRIC_CACHE" --workers "$WORKERS" --no-progress
+for planner in constant-velocity human pdm-closed ego-mlp; do
+  "$BIN/artemis" eval --planner "$planner" --data "$DATA" --split test --train-split train --out "$EVAL/$planner" \
+    --cache "$METRIC_CACHE" --workers "$WORKERS" --no-progress
 done
 "$BIN/python" scripts/demo_bundle_scores.py --run "$RUN" --cache "$CACHE" --split test \
   --eval artemis="$EVAL/artemis" --eval constant_velocity="$EVAL/constant-velocity" \
-  --eval human="$EVAL/human" --out "$WORK/scores.json"
+  --eval human="$EVAL/human" --eval pdm_closed="$EVAL/pdm-closed" --eval ego_mlp="$EVAL/ego-mlp" \
+  --out "$WORK/scores.json"
 
 step "5/5 export -> $BUNDLE (the figures above go into its manifest)"
 "$BIN/artemis" export --checkpoint "$RUN/checkpoints/end_to_end.pt" --out "$BUNDLE" \
   --name artemis-demo --data "synthetic: train seed $TRAIN_SEED ($TRAIN_SCENES logs), test seed $TEST_SEED ($TEST_SCENES logs)" \
   --scores "$WORK/scores.json" --force
-"$BIN/artemis" eval --bundle "$BUNDLE" --data "$DATA" --split test --out "$EVAL/bundle" --workers "$WORKERS" --no-progress
+"$BIN/artemis" eval --bundle "$BUNDLE" --data "$DATA" --split test --out "$EVAL/bundle" \
+  --cache "$METRIC_CACHE" --workers "$WORKERS" --no-progress
