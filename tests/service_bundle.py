@@ -25,7 +25,13 @@ from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 # What the exported bundle depends on: the network code, the exporter, the shared configs.
-SOURCE_GLOBS = ("model/*.py", "export/*.py", "core/config.py", "core/manifest.py")
+SOURCE_GLOBS = (
+    "model/*.py",
+    "export/*.py",
+    "core/config.py",
+    "core/manifest.py",
+    "tests/export_helpers.py",
+)
 MODEL_SEED = 0
 CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
 IMAGE_SIZE = (640, 360)  # the synthetic world's camera size
@@ -52,6 +58,7 @@ def source_key() -> str:
 
 def _export(target: Path) -> None:
     import torch
+    from export_helpers import calm_gaussian_head
 
     from artemis.core.manifest import PrecisionSpec, Provenance
     from artemis.export.bundle import write_manifest
@@ -62,7 +69,7 @@ def _export(target: Path) -> None:
     torch.set_num_threads(1)
     torch.manual_seed(MODEL_SEED)
     config = demo_config()
-    model = build_model(config).eval()
+    model = calm_gaussian_head(build_model(config)).eval()
     bundle = target / "bundle"
     export_graphs(model, bundle)
     write_manifest(
