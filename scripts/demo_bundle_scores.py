@@ -1,7 +1,7 @@
 """Collect the demo bundle's held-out figures into one flat JSON for ``artemis export --scores``.
 
-Open loop: the trained model's L1/ADE/FDE on the test split (the run's final validation) beside
-the constant-velocity baseline's ADE/FDE on the same cached samples. Closed form: PDMS and
+Open loop: the run's last validation record, and the ADE/FDE of the evaluated checkpoint
+(``artemis`` eval folder) beside the constant-velocity baseline's on the same cached samples. Closed form: PDMS and
 EPDMS (``artemis eval`` summaries) of ARTEMIS, constant velocity and the human trajectory.
 
     python scripts/demo_bundle_scores.py --run RUN --cache CACHE --split test \
@@ -22,21 +22,36 @@ from artemis.model.data.dataset import CachedDataset
 VELOCITY = slice(4, 6)  # ego status: command one-hot (4), velocity (2), acceleration (2)
 
 
-def constant_velocity_errors(cache: Path, split: str, config: ArtemisConfig) -> dict[str, float]:
-    """NAVSIM's constant-velocity plan (x = (i+1)·Δt·|v|, y = 0) against the cached targets."""
+def open_loop_errors(
+    cache: Path, split: str, config: ArtemisConfig, artemis_eval: Path | None
+) -> dict[str, float]:
+    """ADE/FDE on the cached targets of NAVSIM's constant-velocity plan (x = (i+1)·Δt·|v|,
+    y = 0) and, given its ``artemis eval`` folder, of the evaluated ARTEMIS checkpoint."""
     dataset = CachedDataset(cache, split, config.features)
     trajectory = config.features.trajectory
     times = (np.arange(trajectory.num_poses) + 1) * trajectory.interval_s
-    ade, fde = [], []
+    planned = {}
+    if artemis_eval is not None:
+        tokens = json.loads((artemis_eval / "results.json").read_text())["tokens"]
+        planned = {token: np.asarray(row["trajectory"]) for token, row in tokens.items()}
+    errors: dict[str, list[np.ndarray]] = {"cv": [], "artemis": []}
     for i in range(len(dataset)):
         sample = dataset[i]
         speed = float(np.linalg.norm(sample["status"][VELOCITY].numpy()))
         target = sample["trajectory"].numpy()[:, :2]
         plan = np.stack([times * speed, np.zeros_like(times)], axis=1)
-        error = np.linalg.norm(plan - target, axis=1)
-        ade.append(error.mean())
-        fde.append(error[-1])
-    return {"cv_ade_m": float(np.mean(ade)), "cv_fde_m": float(np.mean(fde))}
+        errors["cv"].append(np.linalg.norm(plan - target, axis=1))
+        if planned:
+            errors["artemis"].append(
+                np.linalg.norm(planned[sample["token"]][:, :2] - target, axis=1)
+            )
+    scores = {}
+    for name, rows in errors.items():
+        if rows:
+            stacked = np.stack(rows)
+            scores[f"{name}_ade_m"] = float(stacked.mean())
+            scores[f"{name}_fde_m"] = float(stacked[:, -1].mean())
+    return scores
 
 
 def final_validation(run: Path) -> dict[str, float]:
@@ -67,9 +82,12 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     config = ArtemisConfig.load(args.run / "config.json")
-    scores = final_validation(args.run) | constant_velocity_errors(args.cache, args.split, config)
-    for item in args.eval:
-        name, folder = item.split("=", 1)
+    evals = dict(item.split("=", 1) for item in args.eval)
+    artemis_eval = Path(evals["artemis"]) if "artemis" in evals else None
+    scores = final_validation(args.run) | open_loop_errors(
+        args.cache, args.split, config, artemis_eval
+    )
+    for name, folder in evals.items():
         scores |= eval_scores(name, Path(folder))
     args.out.write_text(json.dumps(scores, indent=2) + "\n")
     print(json.dumps(scores, indent=2))

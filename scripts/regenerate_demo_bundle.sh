@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Regenerate bundles/artemis-demo from scratch: data -> cache -> train -> evaluate -> export.
-# Every knob is an environment variable; the defaults are the shipped demo bundle's (about
-# 45 min of wall time on an otherwise idle 2-core machine: ~20 min data, ~3 min cache,
-# ~17 min training at ~0.5 s/step, ~5 min evaluation and export).
+# Every knob is an environment variable; the defaults are the shipped demo bundle's schedule
+# (its checkpoint is step 2200 of this 600 + 3400-step run, stopped for time). About
+# 65 min of wall time on an otherwise idle 2-core machine: ~20 min data, ~3 min cache,
+# ~30 min training at ~0.45 s/step, ~10 min evaluation and export).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,7 +20,7 @@ TRAIN_SEED=${TRAIN_SEED:-1}
 TEST_SEED=${TEST_SEED:-2}
 WORKERS=${WORKERS:-2}
 STEPS_PERCEPTION=${STEPS_PERCEPTION:-600}
-STEPS_E2E=${STEPS_E2E:-1400}
+STEPS_E2E=${STEPS_E2E:-3400}
 BATCH_SIZE=${BATCH_SIZE:-16}
 SEED=${SEED:-0}
 
@@ -37,7 +38,7 @@ done
 step "3/5 staged training -> $RUN"
 "$BIN/artemis" train --data "$DATA" --split train --val-split test --config demo --out "$RUN" \
   --cache "$CACHE" --steps-perception "$STEPS_PERCEPTION" --steps-e2e "$STEPS_E2E" \
-  --batch-size "$BATCH_SIZE" --seed "$SEED" --val-every 350 --checkpoint-every 100 --no-progress \
+  --batch-size "$BATCH_SIZE" --seed "$SEED" --val-every 400 --checkpoint-every 200 --no-progress \
   $( [ -f "$RUN/checkpoints/last.pt" ] && echo --resume )
 "$BIN/artemis" train plot "$RUN"
 

@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 
 import pytest
-from conftest import perturbed_model
+from export_helpers import perturbed_model
 
 from artemis.core.manifest import load_bundle_manifest
 from artemis.export.build import ExportOptions, export_bundle
