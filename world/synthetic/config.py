@@ -30,16 +30,6 @@ LOCATIONS: dict[str, dict[str, Any]] = {
 }
 MAPS_JSON = "nuplan-maps-v1.0.json"
 REGISTRY_JSON = "synthetic_world.json"
-CAMERA_NAMES: tuple[str, ...] = (
-    "CAM_F0",
-    "CAM_L0",
-    "CAM_L1",
-    "CAM_L2",
-    "CAM_R0",
-    "CAM_R1",
-    "CAM_R2",
-    "CAM_B0",
-)
 # Camera yaw (deg, left positive) around the vehicle, as NAVSIM's rig (F0 front, L/R 0-2, B0 back).
 CAMERA_YAW_DEG: dict[str, float] = {
     "CAM_F0": 0.0, "CAM_L0": 55.0, "CAM_L1": 110.0, "CAM_L2": 160.0,

@@ -18,9 +18,10 @@ from typing import Any
 import numpy as np
 from pyquaternion import Quaternion
 
+from artemis.world.navsim.logs import CAMERA_NAMES
 from artemis.world.synthetic import geometry as geo
 from artemis.world.synthetic.commands import noisy_commands, one_hot, route_command
-from artemis.world.synthetic.config import CAMERA_NAMES, WorldConfig
+from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.lidar import cast
 from artemis.world.synthetic.render import (
     WorldPainter,
