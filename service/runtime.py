@@ -38,12 +38,16 @@ from artemis.core.manifest import (
 
 POSE_DIM = 3  # x, y, heading
 NUM_COMMANDS = len(DRIVING_COMMANDS)
+PERCEIVED: tuple[str, ...] = ("bev_semantic", "agent_states", "agent_logits")
 ROUTING_MODES: tuple[str, ...] = ("learned", "forced", "command")  # model/config.py RoutingMode
 
 
 @dataclass
 class PlanResult:
-    """One plan per sample (all numpy): trajectories [B,T,3] in the current ego frame."""
+    """One plan per sample (all numpy): trajectories [B,T,3] in the current ego frame.
+
+    ``perception`` holds what the model saw, per sample: ``bev_semantic`` [B,C,H,W] logits,
+    ``agent_states`` [B,A,5] (x, y, heading, length, width) and ``agent_logits`` [B,A]."""
 
     trajectory: np.ndarray
     initial_trajectory: np.ndarray
@@ -53,6 +57,7 @@ class PlanResult:
     proposals: np.ndarray | None = None
     samples: np.ndarray | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    perception: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def sample_noise(rng: np.random.Generator, samples: int, num_steps: int, batch: int) -> np.ndarray:
@@ -333,6 +338,7 @@ class PlannerRuntime:
             topk_indices=per_run(decoded["topk_indices"])[0],
             proposals=refined_runs[1:first_sample].swapaxes(0, 1) if proposals else None,
             samples=refined_runs[first_sample:].swapaxes(0, 1) if samples else None,
+            perception={k: perception[k] for k in PERCEIVED},
             timings_ms={
                 "perception": (t1 - t0) * 1e3,
                 "decoder": (t2 - t1) * 1e3,
