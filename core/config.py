@@ -22,6 +22,13 @@ class CameraConfig:
     The crop is given for NAVSIM's 1920×1080 images (28 px top/bottom, 416 px at the sides
     of l0 and r0) and scales with the raw image size, so smaller synthetic images stitch the
     same field of view.
+
+    ``jpeg_draft``: decode a JPEG at the largest DCT reduction (1/2, 1/4 or 1/8, Pillow's
+    draft mode) at which the stitched crops still cover ``width`` × ``height``, in training
+    and serving alike. A 1920×1080 camera for the 1024×256 input decodes at 1/4, which makes
+    the stitch a plain crop; the reduction averages 4×4 blocks inside the IDCT where the
+    full-size path samples two of every four pixels bilinearly (the difference is measured
+    in ``bench/results/serving_accuracy.json``). PNGs always decode at full size.
     """
 
     width: int = 1024
@@ -31,6 +38,7 @@ class CameraConfig:
     crop_top_bottom: int = 28
     crop_sides: int = 416
     cameras: tuple[str, ...] = ("cam_l0", "cam_f0", "cam_r0")
+    jpeg_draft: bool = True
 
 
 @dataclass(frozen=True)

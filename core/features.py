@@ -9,10 +9,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+from PIL import Image
 
 from artemis.core.config import CameraConfig, LidarConfig
 
 FRONT_CAMERA = "cam_f0"
+JPEG_REDUCTIONS = (8, 4, 2)  # the DCT scalings of libjpeg that Pillow's draft mode offers
 
 
 def _linear_taps(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,6 +59,46 @@ def camera_crop(image_height: int, image_width: int, cfg: CameraConfig) -> tuple
     return top, side
 
 
+def stitched_size(image_width: int, image_height: int, cfg: CameraConfig) -> tuple[int, int]:
+    """(width, height) of the stitched crops of cameras of one raw size, before the resize."""
+    top, side = camera_crop(image_height, image_width, cfg)
+    widths = [
+        image_width if name.lower() == FRONT_CAMERA else image_width - 2 * side
+        for name in cfg.cameras
+    ]
+    return sum(widths), image_height - 2 * top
+
+
+def jpeg_reduction(image_width: int, image_height: int, cfg: CameraConfig) -> int:
+    """The largest DCT reduction (8, 4, 2, else 1) of a raw camera size whose stitched crops
+    still cover ``cfg.width`` × ``cfg.height`` (1 when ``cfg.jpeg_draft`` is off)."""
+    if not cfg.jpeg_draft:
+        return 1
+    for reduction in JPEG_REDUCTIONS:
+        width, height = -(-image_width // reduction), -(-image_height // reduction)
+        try:
+            stitched_width, stitched_height = stitched_size(width, height, cfg)
+        except ValueError:
+            continue
+        if stitched_width >= cfg.width and stitched_height >= cfg.height:
+            return reduction
+    return 1
+
+
+def camera_array(image: Image.Image, cfg: CameraConfig) -> np.ndarray:
+    """RGB uint8 ``[H, W, 3]`` of an opened, not yet loaded, camera image.
+
+    A JPEG is decoded at :func:`jpeg_reduction` (``Image.draft``), so the pixels that the
+    stitch would throw away are never computed; anything else decodes at full size.
+    """
+    if image.format == "JPEG":
+        reduction = jpeg_reduction(*image.size, cfg)
+        if reduction > 1:
+            width, height = image.size
+            image.draft("RGB", (width // reduction, height // reduction))
+    return np.asarray(image.convert("RGB"))
+
+
 def stitch_cameras(images: Mapping[str, np.ndarray], cfg: CameraConfig) -> np.ndarray:
     """Crop and concatenate the cameras of ``cfg.cameras`` left to right, resize, scale to [0, 1].
 
@@ -87,6 +129,11 @@ def stitch_cameras(images: Mapping[str, np.ndarray], cfg: CameraConfig) -> np.nd
         else arr[top : height - top, side : width - side]
         for name, arr in zip(cfg.cameras, arrays)
     ]
+    if (height - 2 * top, sum(c.shape[1] for c in crops)) == (cfg.height, cfg.width):
+        # already the input size (a JPEG drafted to exactly it): the resize is the identity
+        stitched = np.concatenate(crops, axis=1)
+        out = stitched.astype(np.float32) / np.float32(255.0)
+        return np.ascontiguousarray(out.transpose(2, 0, 1))
     # Vertical interpolation commutes with horizontal concatenation: resize rows per crop
     # (cheap views), then concatenate the few resulting rows and resize the columns.
     r0, r1, fr = _linear_taps(height - 2 * top, cfg.height)

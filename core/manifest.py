@@ -1,9 +1,11 @@
 """The bundle manifest: what ``artemis export`` writes and the service loads (DESIGN.md "The bundle").
 
-A bundle is a directory holding ``manifest.json`` plus the three ONNX graphs it names
-(``perception``, ``decoder_step``, ``refinement``). The manifest is the single description of the
-bundle: model config, preprocessing parameters, trajectory sampling, expert layout, every graph's
-file, sha256 and I/O signature, the precision of each graph and the provenance.
+A bundle is a directory holding ``manifest.json`` plus the ONNX graphs it names: perception,
+the BEV keys/values, the step encoder and router, one graph per expert, the step head and the
+refinement (format 2, the sparse layout). The manifest is the single description of the
+bundle: model config, preprocessing parameters, trajectory sampling, expert layout, every
+graph's file, sha256 and I/O signature, the precision of each graph group, the preferred
+execution provider per group and the provenance.
 
 Torch- and onnx-free on purpose: the service imports it. :func:`load_bundle_manifest` is the one
 gate; every problem surfaces as a :class:`BundleError` whose message names the file or field.
@@ -24,11 +26,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from artemis.core.config import DRIVING_COMMANDS
 
 MANIFEST_FILE = "manifest.json"
-MANIFEST_FORMAT = 1
-GRAPH_NAMES: tuple[str, ...] = ("perception", "decoder_step", "refinement")
+MANIFEST_FORMAT = 2
 HASH_CHUNK_BYTES = 1 << 20
 
-# The I/O names of each graph: the exporter writes them, the runtime drives them.
+# Format 2 splits the decoder step so the service runs only the experts a row needs (sparse
+# MoE): the step encoder and router, one graph per expert, the Gaussian head, and the BEV keys
+# and values of every expert layer computed once per plan. The fixed graphs and their I/O
+# names (the exporter writes them, the runtime drives them); every expert graph has EXPERT_IO.
+GRAPH_NAMES: tuple[str, ...] = ("perception", "bev_kv", "step_encoder", "step_head", "refinement")
 PERCEPTION_INPUTS: tuple[str, ...] = ("camera", "lidar", "status")
 PERCEPTION_OUTPUTS: tuple[str, ...] = (
     "bev_tokens",
@@ -39,33 +44,62 @@ PERCEPTION_OUTPUTS: tuple[str, ...] = (
     "agent_logits",
     "agent_queries",
 )
-DECODER_INPUTS: tuple[str, ...] = (
-    "bev_tokens",
-    "ego_query",
-    "queries",
-    "step",
-    "route_mask",
-    "noise",
+BEV_KV_IO: tuple[tuple[str, ...], tuple[str, ...]] = (("bev_tokens",), ("bev_keys", "bev_values"))
+STEP_ENCODER_IO: tuple[tuple[str, ...], tuple[str, ...]] = (
+    ("filled_queries", "ego_query", "step"),
+    ("context", "router_logits"),
 )
-DECODER_OUTPUTS: tuple[str, ...] = (
-    "next_queries",
-    "mu",
-    "sigma",
-    "waypoint",
-    "router_weights",
-    "topk_indices",
-    "query",
+STEP_HEAD_IO: tuple[tuple[str, ...], tuple[str, ...]] = (
+    ("query", "noise"),
+    ("mu", "sigma", "waypoint", "stored_query"),
+)
+EXPERT_IO: tuple[tuple[str, ...], tuple[str, ...]] = (
+    ("context", "bev_keys", "bev_values"),
+    ("expert_output",),
 )
 REFINEMENT_INPUTS: tuple[str, ...] = ("trajectory", "bev_semantic", "agent_queries", "ego_query")
 REFINEMENT_OUTPUTS: tuple[str, ...] = ("refined_trajectory",)
 GRAPH_IO: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "perception": (PERCEPTION_INPUTS, PERCEPTION_OUTPUTS),
-    "decoder_step": (DECODER_INPUTS, DECODER_OUTPUTS),
+    "bev_kv": BEV_KV_IO,
+    "step_encoder": STEP_ENCODER_IO,
+    "step_head": STEP_HEAD_IO,
     "refinement": (REFINEMENT_INPUTS, REFINEMENT_OUTPUTS),
 }
+# The precision / execution / thread groups of the graphs (see graph_group).
+GRAPH_GROUPS: tuple[str, ...] = ("perception", "decoder", "refinement")
+
+
+def graph_group(graph: str) -> str:
+    """``perception``: the graphs run once per plan on the sensors (perception and the BEV
+    keys/values, both of static shape); ``refinement``; every step graph is ``decoder``."""
+    if graph in ("perception", "bev_kv"):
+        return "perception"
+    return "refinement" if graph == "refinement" else "decoder"
+
+
+def graph_io(graph: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The I/O names of a fixed graph, or :data:`EXPERT_IO` for an expert graph."""
+    return GRAPH_IO.get(graph, EXPERT_IO)
+
 
 Precision = Literal["fp32", "int8", "bf16"]
 Dim = int | str
+
+
+def check_format(value: Any) -> int:
+    """The manifest format this code reads; an older one gets what to do about it."""
+    if value == 1:
+        raise ValueError(
+            "manifest format 1 (one dense decoder_step graph) is no longer served; re-export "
+            "the checkpoint with `artemis export` for format 2 (sparse experts, BEV keys and "
+            "values once per plan)"
+        )
+    if value != MANIFEST_FORMAT:
+        raise ValueError(
+            f"unsupported manifest format {value!r} (this code reads {MANIFEST_FORMAT})"
+        )
+    return value
 
 
 class BundleError(ValueError):
@@ -105,12 +139,18 @@ class GraphSpec(_Strict):
 
 
 class Graphs(_Strict):
+    """The fixed graphs, and ``experts``: one graph per expert name (private, then shared)."""
+
     perception: GraphSpec
-    decoder_step: GraphSpec
+    bev_kv: GraphSpec
+    step_encoder: GraphSpec
+    step_head: GraphSpec
     refinement: GraphSpec
+    experts: dict[str, GraphSpec]
 
     def items(self) -> list[tuple[str, GraphSpec]]:
-        return [(name, getattr(self, name)) for name in GRAPH_NAMES]
+        """Every graph: the fixed ones by role, then the experts by name."""
+        return [(name, getattr(self, name)) for name in GRAPH_NAMES] + list(self.experts.items())
 
 
 class TrajectorySampling(_Strict):
@@ -119,13 +159,23 @@ class TrajectorySampling(_Strict):
 
 
 class ExpertLayout(_Strict):
-    """Private experts are routed (top-k); shared experts always run."""
+    """Private experts are routed (top-k); shared experts always run.
+
+    ``names`` are the private experts in router order, ``shared_names`` the shared ones;
+    ``names + shared_names`` is also the expert axis of ``bev_kv``'s outputs.
+    """
 
     names: tuple[str, ...]
+    shared_names: tuple[str, ...]
     num_private: int = Field(gt=0)
     num_shared: int = Field(ge=0)
     top_k: int = Field(gt=0)
     command_to_expert: dict[str, int]
+
+    @property
+    def all_names(self) -> tuple[str, ...]:
+        """Private then shared: the order of the expert axis of the BEV keys and values."""
+        return self.names + self.shared_names
 
     @model_validator(mode="after")
     def _consistent(self) -> ExpertLayout:
@@ -133,6 +183,13 @@ class ExpertLayout(_Strict):
             raise ValueError(
                 f"names has {len(self.names)} entries but num_private is {self.num_private}"
             )
+        if len(self.shared_names) != self.num_shared:
+            raise ValueError(
+                f"shared_names has {len(self.shared_names)} entries but num_shared is "
+                f"{self.num_shared}"
+            )
+        if len(set(self.all_names)) != len(self.all_names):
+            raise ValueError(f"expert names repeat: {list(self.all_names)}")
         if self.top_k > self.num_private:
             raise ValueError(f"top_k {self.top_k} exceeds num_private {self.num_private}")
         missing = [c for c in DRIVING_COMMANDS if c not in self.command_to_expert]
@@ -149,14 +206,48 @@ class ExpertLayout(_Strict):
 
 
 class PrecisionSpec(_Strict):
-    """Numeric precision per graph; ``method`` says how a reduced-precision graph was made and
-    ``calibration`` what an int8 graph was calibrated on."""
+    """Numeric precision of the stored graphs per group (``decoder``: every graph of the
+    decoder step and the BEV keys/values); ``method`` says how a reduced-precision graph was
+    made and ``calibration`` what an int8 graph was calibrated on."""
 
     perception: Precision = "fp32"
-    decoder_step: Precision = "fp32"
+    decoder: Precision = "fp32"
     refinement: Precision = "fp32"
     method: str | None = None
     calibration: str | None = None
+
+
+Provider = Literal["cpu", "openvino"]
+InferencePrecision = Literal["fp32", "bf16"]
+
+
+class ExecutionSpec(_Strict):
+    """How one graph group runs when the service may choose (``--provider auto``).
+
+    ``provider``: onnxruntime's CPU execution provider or the OpenVINO one; ``precision``:
+    OpenVINO's inference precision hint (bf16 runs on AMX / AVX512-BF16; the CPU provider
+    always computes in fp32). A plan the machine cannot run falls back to cpu/fp32, logged.
+    """
+
+    provider: Provider = "cpu"
+    precision: InferencePrecision = "fp32"
+
+    @model_validator(mode="after")
+    def _cpu_is_fp32(self) -> ExecutionSpec:
+        if self.provider == "cpu" and self.precision != "fp32":
+            raise ValueError("the CPU execution provider computes in fp32 only")
+        return self
+
+
+class ExecutionPlan(_Strict):
+    """The preferred :class:`ExecutionSpec` per graph group, chosen and measured at export."""
+
+    perception: ExecutionSpec = Field(default_factory=ExecutionSpec)
+    decoder: ExecutionSpec = Field(default_factory=ExecutionSpec)
+    refinement: ExecutionSpec = Field(default_factory=ExecutionSpec)
+
+    def for_graph(self, graph: str) -> ExecutionSpec:
+        return getattr(self, graph_group(graph))
 
 
 class Provenance(_Strict):
@@ -180,6 +271,7 @@ class Manifest(_Strict):
     experts: ExpertLayout
     graphs: Graphs
     precision: PrecisionSpec = Field(default_factory=PrecisionSpec)
+    execution: ExecutionPlan = Field(default_factory=ExecutionPlan)
     provenance: Provenance = Field(default_factory=Provenance)
     scores: dict[str, float] | None = None
     parity: dict[str, float] | None = None
@@ -191,11 +283,17 @@ class Manifest(_Strict):
     @field_validator("format")
     @classmethod
     def _known_format(cls, value: int) -> int:
-        if value != MANIFEST_FORMAT:
+        return check_format(value)
+
+    @model_validator(mode="after")
+    def _one_graph_per_expert(self) -> Manifest:
+        expected, actual = set(self.experts.all_names), set(self.graphs.experts)
+        if expected != actual:
             raise ValueError(
-                f"unsupported manifest format {value} (this code reads {MANIFEST_FORMAT})"
+                f"graphs.experts must have one graph per expert {sorted(expected)}; "
+                f"missing {sorted(expected - actual)}, unknown {sorted(actual - expected)}"
             )
-        return value
+        return self
 
     def to_json(self) -> str:
         return json.dumps(self.model_dump(mode="json", by_alias=True), indent=2) + "\n"
@@ -232,6 +330,10 @@ def parse_manifest(text: str, source: str = MANIFEST_FILE) -> Manifest:
         raise BundleError(f"{source} is not valid JSON: {exc}") from exc
     if not isinstance(data, dict):
         raise BundleError(f"{source} must hold a JSON object, got {type(data).__name__}")
+    try:
+        check_format(data.get("format", MANIFEST_FORMAT))
+    except ValueError as exc:
+        raise BundleError(f"{source}: {exc}") from None
     try:
         return Manifest.model_validate(data)
     except ValidationError as exc:

@@ -19,7 +19,14 @@ from torch import nn
 
 import artemis
 from artemis.core.config import DRIVING_COMMANDS
-from artemis.core.manifest import MANIFEST_FILE, Manifest, PrecisionSpec, Provenance
+from artemis.core.manifest import (
+    MANIFEST_FILE,
+    ExecutionPlan,
+    ExecutionSpec,
+    Manifest,
+    PrecisionSpec,
+    Provenance,
+)
 from artemis.export.bundle import git_commit, write_manifest
 from artemis.export.onnx_export import DEFAULT_OPSET, ExportError, export_graphs
 from artemis.export.parity import FP32_TOLERANCE_M, ParityReport, check_parity, random_inputs
@@ -36,6 +43,10 @@ from artemis.model.config import ArtemisConfig
 from artemis.service.runtime import PlannerRuntime
 
 PrecisionName = Literal["fp32", "int8", "bf16"]
+# The execution plan a bundle prefers (the service falls back to CPU fp32 where it cannot run
+# it). Measured on a 2-core AMX Xeon in bench/results/providers.json: OpenVINO's bf16 path
+# runs the paper perception about 5× faster than onnxruntime's CPU provider in fp32.
+DEFAULT_EXECUTION = ExecutionPlan(perception=ExecutionSpec(provider="openvino", precision="bf16"))
 PRECISIONS: tuple[str, ...] = ("fp32", "int8", "bf16")
 
 
@@ -58,6 +69,7 @@ class ExportOptions:
     parity_samples: int = 1
     parity_seed: int = 0
     tolerance: float = FP32_TOLERANCE_M
+    execution: ExecutionPlan = field(default_factory=lambda: DEFAULT_EXECUTION)
     force: bool = False
 
     def __post_init__(self) -> None:
@@ -189,6 +201,7 @@ def export_bundle(
             precision=precision,
             provenance=provenance,
             scores=options.scores,
+            execution=options.execution,
         )
         parity = bundle_parity(model, work, options)
         if precision.perception == "fp32" and not parity.ok:
@@ -205,8 +218,9 @@ def export_bundle(
 
 
 def bundle_parity(model: nn.Module, bundle: Path, options: ExportOptions) -> ParityReport:
-    """Plan random inputs with the bundle (onnxruntime) and the model (PyTorch) and compare."""
-    runtime = PlannerRuntime(bundle, intra_op_threads=1)
+    """Plan random inputs with the bundle (onnxruntime's CPU provider, fp32) and the model
+    (PyTorch) and compare: the gate checks the graphs, not a reduced-precision provider."""
+    runtime = PlannerRuntime(bundle, intra_op_threads=1, provider="cpu")
     inputs = random_inputs(model, options.parity_batch, seed=options.parity_seed)
     return check_parity(
         model,

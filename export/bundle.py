@@ -14,6 +14,7 @@ from artemis.core.manifest import (
     GRAPH_NAMES,
     MANIFEST_FILE,
     BundleError,
+    ExecutionPlan,
     ExpertLayout,
     Graphs,
     GraphSpec,
@@ -24,6 +25,7 @@ from artemis.core.manifest import (
     TrajectorySampling,
     sha256_file,
 )
+from artemis.export.onnx_export import expert_names
 from artemis.model.config import ArtemisConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -70,8 +72,10 @@ def git_commit(root: Path = REPO_ROOT) -> str | None:
 
 def expert_layout(config: ArtemisConfig, command_to_expert: Mapping[str, int]) -> ExpertLayout:
     planner = config.planner
+    names = expert_names(planner.num_private_experts, planner.num_shared_experts)
     return ExpertLayout(
-        names=tuple(f"expert_{i}" for i in range(planner.num_private_experts)),
+        names=names[: planner.num_private_experts],
+        shared_names=names[planner.num_private_experts :],
         num_private=planner.num_private_experts,
         num_shared=planner.num_shared_experts,
         top_k=planner.top_k,
@@ -89,14 +93,21 @@ def write_manifest(
     precision: PrecisionSpec,
     provenance: Provenance,
     scores: dict[str, float] | None = None,
+    execution: ExecutionPlan | None = None,
 ) -> Manifest:
     """Describe the graphs already in ``bundle_dir`` and write ``manifest.json`` beside them."""
-    specs: dict[str, GraphSpec] = {}
-    for graph in GRAPH_NAMES:
+    layout = expert_layout(config, command_to_expert)
+
+    def spec(graph: str) -> GraphSpec:
         path = bundle_dir / f"{graph}.onnx"
         if not path.is_file():
             raise BundleError(f"cannot write the manifest: {path} was not exported")
-        specs[graph] = graph_spec(path)
+        return graph_spec(path)
+
+    graphs = Graphs(
+        **{graph: spec(graph) for graph in GRAPH_NAMES},
+        experts={name: spec(name) for name in layout.all_names},
+    )
     trajectory = config.features.trajectory
     manifest = Manifest(
         name=name,
@@ -107,9 +118,10 @@ def write_manifest(
         trajectory=TrajectorySampling(
             num_poses=trajectory.num_poses, interval_s=trajectory.interval_s
         ),
-        experts=expert_layout(config, command_to_expert),
-        graphs=Graphs(**specs),
+        experts=layout,
+        graphs=graphs,
         precision=precision,
+        execution=execution or ExecutionPlan(),
         provenance=provenance,
         scores=scores,
     )

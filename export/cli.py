@@ -1,4 +1,5 @@
-"""``artemis export``: checkpoint → ONNX bundle (perception, decoder step, refinement, manifest)."""
+"""``artemis export``: checkpoint → ONNX bundle (perception, BEV keys/values, step encoder,
+one graph per expert, step head, refinement, manifest)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,11 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from artemis.core.manifest import BundleError
+from pydantic import ValidationError
+
+from artemis.core.manifest import GRAPH_GROUPS, BundleError, ExecutionPlan
 from artemis.export.build import (
+    DEFAULT_EXECUTION,
     PRECISIONS,
     ExportOptions,
     export_bundle,
@@ -20,6 +24,11 @@ from artemis.export.build import (
 from artemis.export.bundle import checkpoint_provenance
 from artemis.export.onnx_export import DEFAULT_OPSET, ExportError
 from artemis.export.quantize import QuantizationConfig
+
+DEFAULT_EXECUTION_TEXT = ", ".join(
+    f"{group}={spec.provider}/{spec.precision}"
+    for group, spec in ((g, getattr(DEFAULT_EXECUTION, g)) for g in GRAPH_GROUPS)
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,9 +55,37 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         help="JSON {name: number} of figures measured on the checkpoint (recorded in the manifest)",
     )
+    parser.add_argument(
+        "--execution",
+        action="append",
+        default=[],
+        metavar="GROUP=PROVIDER/PRECISION",
+        help="preferred execution of a graph group (perception, decoder, refinement), e.g. "
+        "perception=openvino/bf16 or decoder=cpu/fp32; repeatable (default: "
+        + DEFAULT_EXECUTION_TEXT
+        + ")",
+    )
     parser.add_argument("--parity-batch", type=int, default=ExportOptions.parity_batch)
     parser.add_argument("--force", action="store_true", help="replace an existing bundle")
     return parser
+
+
+def parse_execution(items: list[str]) -> ExecutionPlan:
+    """``GROUP=PROVIDER/PRECISION`` items over the default plan; errors name the bad item."""
+    plan = DEFAULT_EXECUTION.model_dump()
+    for item in items:
+        group, _, spec = item.partition("=")
+        provider, _, precision = spec.partition("/")
+        if group not in GRAPH_GROUPS or not provider:
+            raise ValueError(
+                f"--execution {item!r}: expected GROUP=PROVIDER[/PRECISION] with GROUP one of "
+                f"{list(GRAPH_GROUPS)}"
+            )
+        plan[group] = {"provider": provider, "precision": precision or "fp32"}
+    try:
+        return ExecutionPlan.model_validate(plan)
+    except ValidationError as exc:
+        raise ValueError(f"--execution {items}: {exc.errors()[0]['msg']}") from None
 
 
 def read_scores(path: Path) -> dict[str, float]:
@@ -86,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             data=args.data,
             scores=read_scores(args.scores) if args.scores else None,
             parity_batch=args.parity_batch,
+            execution=parse_execution(args.execution),
             force=args.force,
             **({"version": args.version} if args.version else {}),
         )
@@ -99,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     manifest = result.manifest
     print(f"bundle {result.bundle} ({manifest.name} {manifest.version})")
     print(f"precision: perception {manifest.precision.perception}")
+    print(
+        f"preferred execution: {DEFAULT_EXECUTION_TEXT if not args.execution else args.execution}"
+    )
     for _, spec in manifest.graphs.items():
         size = (result.bundle / spec.file).stat().st_size / 1e6
         print(f"  {spec.file:<20} {size:8.2f} MB  sha256 {spec.sha256[:16]}…")

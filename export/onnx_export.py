@@ -1,20 +1,26 @@
-"""Torch → ONNX: the three graphs of a bundle through the dynamo exporter.
+"""Torch → ONNX: the graphs of a bundle (manifest format 2) through the dynamo exporter.
 
-Each graph is a thin wrapper over the model's own modules, so the exported computation is the
-trained one (no re-implementation):
+Each graph is a thin wrapper over the model's own modules and methods, so the exported
+computation is the trained one (no re-implementation):
 
 * ``perception.onnx``: (camera, lidar, status) → bev_tokens, ego_query (Q_s), plan_queries (the
   initial query buffer, learned queries + positional embedding), bev_semantic, agent_states,
   agent_logits, agent_queries. The buffer is a perception output because it is the only
   batch-sized constant the loop needs; the runtime then needs no weights outside the graphs.
-* ``decoder_step.onnx``: one autoregressive MoE step, dense dispatch (every private expert in
-  the graph, weighted by its gate), plus ``query`` (Q_{t+1}), whose value at the last step is
-  the ego planning query the refinement attends to.
+* ``bev_kv.onnx``: bev_tokens → the cross-attention keys and values of every layer of every
+  expert, [B, experts, layers, heads, N, D/heads] each (private experts, then shared): once
+  per plan instead of at every step and for every row.
+* ``step_encoder.onnx``: (filled_queries [B, t+1, D], ego_query, step) → C_t without padded
+  slots [B, t+3, D] and the router logits [B, E] (:meth:`AutoregressivePlanner.step_context`).
+* ``expert_<i>.onnx`` / ``shared_<j>.onnx``: one expert, (context, its BEV keys, values) → its
+  output at C_t's last row [b, D] (:meth:`Expert.forward_last_row`). The runtime routes, groups
+  the rows of a step by expert (batch reallocation) and runs each needed expert once.
+* ``step_head.onnx``: Q_{t+1} and noise → μ, σ, waypoint and the query stored in slot t+1.
 * ``refinement.onnx``: (trajectory, bev_semantic, agent_queries, ego_query) → refined
   trajectory.
 
-Every graph has a symbolic ``batch`` dimension and passes ``onnx.checker`` with
-``full_check=True``.
+Every graph has a symbolic ``batch`` dimension (and the decoder graphs a symbolic number of
+context rows) and passes ``onnx.checker`` with ``full_check=True``.
 """
 
 from __future__ import annotations
@@ -27,20 +33,23 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import onnx
 import torch
 from torch import Tensor, nn
 
 from artemis.core.config import STATUS_DIM
-from artemis.core.manifest import GRAPH_IO
-from artemis.model.planner import DecoderStep
+from artemis.core.manifest import graph_group, graph_io
+from artemis.model.attention import unpack_attention
+from artemis.model.planner import CONTEXT_PREFIX
 
 DEFAULT_OPSET = 18
 MIN_OPSET = 18
 EXAMPLE_BATCH = 2  # > 1 so torch.export does not specialise the batch dimension to 1
 MAX_BATCH = 4096
 POSE_DIM = 3
+EXAMPLE_STEP = 1
 
 
 class ExportError(RuntimeError):
@@ -79,20 +88,72 @@ class RefinementGraph(nn.Module):
         return self.refinement(trajectory, bev_semantic, agent_queries, ego_query)
 
 
+class BevKeyValuesGraph(nn.Module):
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        moe = model.planner.moe
+        self.experts = nn.ModuleList([*moe.private, *moe.shared])
+
+    def forward(self, bev_tokens: Tensor) -> tuple[Tensor, Tensor]:
+        pairs = [expert.bev_key_values(bev_tokens) for expert in self.experts]
+        return torch.stack([k for k, _ in pairs], dim=1), torch.stack([v for _, v in pairs], dim=1)
+
+
+class StepEncoderGraph(nn.Module):
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.planner = model.planner
+
+    def forward(self, filled: Tensor, ego_query: Tensor, step: Tensor) -> tuple[Tensor, Tensor]:
+        return self.planner.step_context(filled, ego_query, step)
+
+
+class ExpertGraph(nn.Module):
+    def __init__(self, expert: nn.Module) -> None:
+        super().__init__()
+        self.expert = expert
+
+    def forward(self, context: Tensor, bev_keys: Tensor, bev_values: Tensor) -> Tensor:
+        return self.expert.forward_last_row(context, bev_keys, bev_values)
+
+
+class StepHeadGraph(nn.Module):
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.planner = model.planner
+
+    def forward(self, query: Tensor, noise: Tensor) -> tuple[Tensor, ...]:
+        return self.planner.step_head(query, noise)
+
+
+def expert_modules(model: nn.Module) -> dict[str, nn.Module]:
+    """Expert name → module, private experts then shared (the manifest's order)."""
+    moe = model.planner.moe
+    names = expert_names(model.planner.config.num_private_experts, len(moe.shared))
+    return dict(zip(names, [*moe.private, *moe.shared], strict=True))
+
+
+def expert_names(num_private: int, num_shared: int) -> tuple[str, ...]:
+    return tuple(f"expert_{i}" for i in range(num_private)) + tuple(
+        f"shared_{i}" for i in range(num_shared)
+    )
+
+
 @dataclass(frozen=True)
 class ExampleInputs:
-    """Example tensors for each graph (shapes from the model's config)."""
+    """Example tensors per graph (shapes from the model's config); perception's outputs feed
+    the later graphs, as in the runtime."""
 
-    perception: tuple[Tensor, ...]
-    decoder_step: tuple[Tensor, ...]
-    refinement: tuple[Tensor, ...]
+    graphs: dict[str, tuple[Tensor, ...]]
 
 
 def export_model(model: nn.Module) -> nn.Module:
-    """A deep copy in eval mode with the dense MoE dispatch (static shapes, all experts)."""
+    """A deep copy in eval mode whose planner attention holds separate query and key/value
+    projections (:func:`artemis.model.attention.unpack_attention`): no weight is sliced at
+    run time, and an expert graph carries no BEV key/value weights."""
     check_exportable(model)
     model = copy.deepcopy(model).eval()
-    model.planner.set_dispatch("dense")
+    unpack_attention(model.planner)
     return model
 
 
@@ -117,7 +178,11 @@ def check_exportable(model: nn.Module) -> None:
 
 
 def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> ExampleInputs:
-    """Random inputs of the right shapes; perception's outputs feed the later graphs."""
+    """Random inputs of the right shapes; perception's outputs feed the later graphs.
+
+    The decoder examples are at step 1 (2 filled slots) so that no dimension is 1, which
+    torch.export would specialise.
+    """
     generator = torch.Generator().manual_seed(0)
     camera = torch.rand(batch, *model.perception.camera_shape, generator=generator)
     lidar = torch.rand(batch, *model.perception.lidar_shape, generator=generator)
@@ -125,23 +190,30 @@ def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> ExampleInput
     status[:, 1] = 1.0
     with torch.no_grad():
         perceived = PerceptionGraph(model)(camera, lidar, status)
-    bev_tokens, ego_query, plan_queries, bev_semantic, _, _, agent_queries = perceived
-    planner = model.planner
-    route_mask = torch.ones(batch, planner.num_experts)
-    step = torch.tensor(0, dtype=torch.int64)
+        bev_tokens, ego_query, plan_queries, bev_semantic, _, _, agent_queries = perceived
+        bev_keys, bev_values = BevKeyValuesGraph(model)(bev_tokens)
+        step = torch.tensor(EXAMPLE_STEP, dtype=torch.int64)
+        filled = plan_queries[:, : EXAMPLE_STEP + 1]
+        context, _ = StepEncoderGraph(model)(filled, ego_query, step)
     noise = torch.zeros(batch, POSE_DIM)
-    trajectory = torch.randn(batch, planner.config.num_steps, POSE_DIM, generator=generator)
-    return ExampleInputs(
-        perception=(camera, lidar, status),
-        decoder_step=(bev_tokens, ego_query, plan_queries, step, route_mask, noise),
-        refinement=(trajectory, bev_semantic, agent_queries, ego_query),
-    )
+    trajectory = torch.randn(batch, model.planner.config.num_steps, POSE_DIM, generator=generator)
+    graphs: dict[str, tuple[Tensor, ...]] = {
+        "perception": (camera, lidar, status),
+        "bev_kv": (bev_tokens,),
+        "step_encoder": (filled, ego_query, step),
+        "step_head": (context[:, -1], noise),
+        "refinement": (trajectory, bev_semantic, agent_queries, ego_query),
+    }
+    for index, name in enumerate(expert_modules(model)):
+        graphs[name] = (context, bev_keys[:, index], bev_values[:, index])
+    return ExampleInputs(graphs=graphs)
 
 
 @contextlib.contextmanager
 def _quiet_exporter() -> Iterator[None]:
     """The exporter prints progress and warnings (torchvision absent, etc.) on every call."""
-    loggers = [logging.getLogger(n) for n in ("torch.onnx", "torch.export", "torch._dynamo")]
+    names = ("torch.onnx", "torch.export", "torch._dynamo", "onnxscript")
+    loggers = [logging.getLogger(n) for n in names]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.ERROR)
@@ -157,22 +229,39 @@ def _quiet_exporter() -> Iterator[None]:
             lg.setLevel(level)
 
 
+def _dynamic_shapes(
+    graph: str, input_names: tuple[str, ...], args: tuple[Tensor, ...], num_steps: int
+) -> tuple[dict[int, Any] | None, ...]:
+    """Per input (in order): ``batch`` on axis 0 of every non-scalar input, and the row axis
+    of the decoder graphs' queries / context (1..T filled slots, 3..T+2 context rows)."""
+    batch = torch.export.Dim("batch", min=1, max=MAX_BATCH)
+    filled = torch.export.Dim("filled", min=1, max=num_steps)
+    rows = torch.export.Dim("rows", min=1, max=num_steps + CONTEXT_PREFIX)
+    axes = {"filled_queries": filled, "context": rows} if graph_group(graph) == "decoder" else {}
+    dynamic: list[dict[int, Any] | None] = []
+    for name, arg in zip(input_names, args, strict=True):
+        if arg.ndim == 0:
+            dynamic.append(None)
+        elif name in axes:
+            dynamic.append({0: batch, 1: axes[name]})
+        else:
+            dynamic.append({0: batch})
+    return tuple(dynamic)
+
+
 def export_graph(
     module: nn.Module,
     args: tuple[Tensor, ...],
     graph: str,
     path: Path,
     opset: int = DEFAULT_OPSET,
+    num_steps: int = 8,
 ) -> onnx.ModelProto:
-    """Export ``module`` as ``path`` with the I/O names of :data:`GRAPH_IO` and check it."""
+    """Export ``module`` as ``path`` with the I/O names of :func:`graph_io` and check it."""
     if opset < MIN_OPSET:
         raise ExportError(f"opset {opset} is below the supported minimum {MIN_OPSET}")
-    input_names, output_names = GRAPH_IO[graph]
-    batch = torch.export.Dim("batch", min=1, max=MAX_BATCH)
-    dynamic = {
-        name: ({0: batch} if arg.ndim > 0 else None)
-        for name, arg in zip(input_names, args, strict=True)
-    }
+    input_names, output_names = graph_io(graph)
+    dynamic = _dynamic_shapes(graph, input_names, args, num_steps)
     try:
         with _quiet_exporter(), torch.no_grad():
             program = torch.onnx.export(
@@ -196,19 +285,29 @@ def export_graph(
     return onnx.load(str(path), load_external_data=False)
 
 
-def export_graphs(model: nn.Module, out_dir: Path, opset: int = DEFAULT_OPSET) -> dict[str, Path]:
-    """Write perception.onnx, decoder_step.onnx and refinement.onnx into ``out_dir``."""
-    model = export_model(model)
-    examples = example_inputs(model)
-    wrappers = {
+def graph_wrappers(model: nn.Module) -> dict[str, nn.Module]:
+    """Graph name → the module it is exported from (see the module docstring)."""
+    wrappers: dict[str, nn.Module] = {
         "perception": PerceptionGraph(model),
-        "decoder_step": DecoderStep(model.planner),
+        "bev_kv": BevKeyValuesGraph(model),
+        "step_encoder": StepEncoderGraph(model),
+        "step_head": StepHeadGraph(model),
         "refinement": RefinementGraph(model),
     }
+    for name, expert in expert_modules(model).items():
+        wrappers[name] = ExpertGraph(expert)
+    return wrappers
+
+
+def export_graphs(model: nn.Module, out_dir: Path, opset: int = DEFAULT_OPSET) -> dict[str, Path]:
+    """Write every graph of the bundle as ``<name>.onnx`` into ``out_dir``."""
+    model = export_model(model)
+    examples = example_inputs(model).graphs
     out_dir.mkdir(parents=True, exist_ok=True)
+    steps = model.planner.config.num_steps
     paths: dict[str, Path] = {}
-    for graph, wrapper in wrappers.items():
+    for graph, wrapper in graph_wrappers(model).items():
         path = out_dir / f"{graph}.onnx"
-        export_graph(wrapper.eval(), getattr(examples, graph), graph, path, opset)
+        export_graph(wrapper.eval(), examples[graph], graph, path, opset, steps)
         paths[graph] = path
     return paths

@@ -18,6 +18,7 @@ from artemis.core.config import STATUS_DIM
 from artemis.service.runtime import PlannerRuntime, PlanResult, sample_noise
 
 FP32_TOLERANCE_M = 1e-4  # waypoints, metres (issue 4)
+CALM_SIGMA_BIAS = -3.5  # softplus(-3.5) · 32 m ≈ 1 m
 COMPARED = ("trajectory", "initial_trajectory", "sigma", "router_weights", "proposals", "samples")
 
 
@@ -81,6 +82,24 @@ def calibrate_batchnorm(
     for norm, momentum in zip(norms, momenta):
         norm.momentum = momentum
         norm.eval()
+    return model
+
+
+def calm_gaussian_head(model: nn.Module) -> nn.Module:
+    """Bring a random Gaussian head's waypoints and σ to a trained head's range (metres).
+
+    The head emits x, y and σ in units of ``waypoint_scale`` (32 m); with random weights that
+    means plans hundreds of metres long and σ of tens of metres, where the sampled and refined
+    plans become chaotic and no two float pipelines agree to 1e-4 m. A trained checkpoint is
+    well inside that range (the shipped demo bundle's export parity is ~5e-6 m). For
+    random-weight models only (tests, benchmarks).
+    """
+    head = model.planner.head
+    with torch.no_grad():
+        head.out.weight[:2] /= head.scale[:2, None]
+        head.out.bias[:2] /= head.scale[:2]
+        head.out.weight[3:5] /= head.scale[:2, None]
+        head.out.bias[3:5] = CALM_SIGMA_BIAS
     return model
 
 

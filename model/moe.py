@@ -15,7 +15,8 @@ Choices where the paper is silent:
   batch-reallocation equation ``Σ g_ij (E_j + E_shared + C_t)`` equals the DeepSeekMoE sum
   above, and a one-hot (forced / command) mask gives its expert weight exactly 1.
 * **Dispatch.** Three implementations of ``Σ g_i·E_i`` behind :func:`dispatch_experts`:
-  ``batch-reallocation`` (the paper's sort / unique_consecutive / inverse permutation),
+  ``batch-reallocation`` (the paper's sort / unique_consecutive / inverse permutation, over
+  all top-k slots at once so each expert runs once per step),
   ``dense`` (all experts on all samples, weighted; no data-dependent shapes, the exported one)
   and ``per-sample`` (the naive loop the paper compares against).
 """
@@ -28,6 +29,7 @@ from typing import get_args
 import torch
 from torch import Tensor, nn
 
+from artemis.model.attention import attend, key_values
 from artemis.model.config import Dispatch, PlannerConfig
 
 DISPATCH_MODES: tuple[str, ...] = get_args(Dispatch)
@@ -35,7 +37,12 @@ _MASKED_LOGIT = -1e9
 
 
 class ExpertLayer(nn.Module):
-    """Pre-norm decoder layer: self-attention over the context, cross-attention to BEV, FFN."""
+    """Pre-norm decoder layer: self-attention over the context, cross-attention to BEV, FFN.
+
+    The cross-attention's keys and values depend on F_bev alone (its queries are normed, its
+    memory is not), so :meth:`bev_key_values` can compute them once per plan and
+    :meth:`forward_cached` reuse them at every step; :meth:`forward` is the two in sequence.
+    """
 
     def __init__(self, d_model: int, num_heads: int, d_ffn: int, dropout: float) -> None:
         super().__init__()
@@ -52,14 +59,31 @@ class ExpertLayer(nn.Module):
         )
         self.dropout = nn.Dropout(dropout)
 
-    def forward(self, context: Tensor, bev: Tensor, attn_bias: Tensor) -> Tensor:
+    def bev_key_values(self, bev: Tensor) -> tuple[Tensor, Tensor]:
+        """The cross-attention's keys and values of bev [B,N,D]: two [B,H,N,D/H]."""
+        return key_values(self.cross_attn, bev)
+
+    def forward_cached(
+        self,
+        context: Tensor,
+        bev_keys: Tensor,
+        bev_values: Tensor,
+        attn_bias: Tensor | None,
+        last_row_only: bool = False,
+    ) -> Tensor:
+        """context [B,L,D] with the BEV keys/values [B,H,N,D/H]; attn_bias [B,L] additive key
+        bias or None (no padded slot). ``last_row_only`` computes the output row L-1 alone
+        ([B,1,D]): every row still serves as a key and value of the self-attention."""
         h = self.norm_self(context)
-        context = context + self.dropout(
-            self.self_attn(h, h, h, key_padding_mask=attn_bias, need_weights=False)[0]
-        )
-        h = self.norm_cross(context)
-        context = context + self.dropout(self.cross_attn(h, bev, bev, need_weights=False)[0])
-        return context + self.dropout(self.ffn(self.norm_ffn(context)))
+        bias = None if attn_bias is None else attn_bias[:, None, None, :]
+        query, residual = (h[:, -1:], context[:, -1:]) if last_row_only else (h, context)
+        self_keys, self_values = key_values(self.self_attn, h)
+        x = residual + self.dropout(attend(self.self_attn, query, self_keys, self_values, bias))
+        x = x + self.dropout(attend(self.cross_attn, self.norm_cross(x), bev_keys, bev_values))
+        return x + self.dropout(self.ffn(self.norm_ffn(x)))
+
+    def forward(self, context: Tensor, bev: Tensor, attn_bias: Tensor) -> Tensor:
+        return self.forward_cached(context, *self.bev_key_values(bev), attn_bias)
 
 
 class Expert(nn.Module):
@@ -78,6 +102,25 @@ class Expert(nn.Module):
         for layer in self.layers:
             context = layer(context, bev, attn_bias)
         return self.norm(context)
+
+    def bev_key_values(self, bev: Tensor) -> tuple[Tensor, Tensor]:
+        """Every layer's cross-attention keys and values: two [B,layers,H,N,D/H]."""
+        pairs = [layer.bev_key_values(bev) for layer in self.layers]
+        return torch.stack([k for k, _ in pairs], dim=1), torch.stack([v for _, v in pairs], dim=1)
+
+    def forward_last_row(self, context: Tensor, bev_keys: Tensor, bev_values: Tensor) -> Tensor:
+        """The output at the last row of an unpadded context [B,L,D] -> [B,D] (serving).
+
+        Equal to ``forward(...)[:, L-1]`` when the slots after L-1 are masked out there: a
+        masked key gets softmax weight exactly 0, and rows after L-1 never reach row L-1.
+        bev_keys / bev_values [B,layers,H,N,D/H] from :meth:`bev_key_values`.
+        """
+        last = len(self.layers) - 1
+        for i, layer in enumerate(self.layers):
+            context = layer.forward_cached(
+                context, bev_keys[:, i], bev_values[:, i], None, last_row_only=i == last
+            )
+        return self.norm(context[:, -1])
 
 
 class Router(nn.Module):
@@ -151,33 +194,28 @@ def _dispatch_dense(
 def _dispatch_batch_reallocation(
     experts: nn.ModuleList, bev: Tensor, context: Tensor, bias: Tensor, routing: Routing
 ) -> Tensor:
-    """The paper's equations: per top-k slot i, sort the batch by expert index (π_i), find the
-    consecutive blocks (unique_consecutive), run each expert once on its block, undo π_i and
-    weight by g_ij. Experts that receive no sample are not run, nor are assignments whose gate
-    is exactly 0 (the second pick of a one-hot route mask: its gate and gradient are 0)."""
+    """The paper's batch reallocation over every top-k slot at once: the (sample, expert)
+    assignments are sorted by expert (π, a stable argsort), split into consecutive blocks
+    (unique_consecutive), each expert runs once on its block, and the outputs weighted by
+    g_ij are scattered back (the inverse permutation, as an index_add). A sample appears at
+    most once per block (its top-k experts differ). Experts that receive no sample are not
+    run, nor are assignments whose gate is exactly 0 (the second pick of a one-hot route
+    mask: its gate and gradient are 0). ``artemis.service.moe`` mirrors this in numpy."""
+    rows, slots = torch.nonzero(routing.gates > 0, as_tuple=True)
+    assigned = routing.topk_indices[rows, slots]
+    order = torch.argsort(assigned, stable=True)
+    rows, slots = rows[order], slots[order]
+    blocks, counts = torch.unique_consecutive(assigned[order], return_counts=True)
+    outputs, start = [], 0
+    for expert_id, count in zip(blocks.tolist(), counts.tolist()):
+        picked = rows[start : start + count]
+        outputs.append(experts[expert_id](bev[picked], context[picked], bias[picked]))
+        start += count
     combined = torch.zeros_like(context)
-    for slot in range(routing.topk_indices.shape[1]):
-        active = torch.nonzero(routing.gates[:, slot] > 0).flatten()
-        if active.numel() == 0:
-            continue
-        assignment = routing.topk_indices[active, slot]
-        order = active[torch.argsort(assignment, stable=True)]
-        blocks, counts = torch.unique_consecutive(
-            routing.topk_indices[order, slot], return_counts=True
-        )
-        bev_sorted, context_sorted, bias_sorted = bev[order], context[order], bias[order]
-        outputs, start = [], 0
-        for expert_id, count in zip(blocks.tolist(), counts.tolist()):
-            stop = start + count
-            outputs.append(
-                experts[expert_id](
-                    bev_sorted[start:stop], context_sorted[start:stop], bias_sorted[start:stop]
-                )
-            )
-            start = stop
-        weighted = routing.gates[order, slot, None, None] * torch.cat(outputs, dim=0)
-        combined = combined.index_add(0, order, weighted)
-    return combined
+    if not outputs:
+        return combined
+    weighted = routing.gates[rows, slots, None, None] * torch.cat(outputs, dim=0)
+    return combined.index_add(0, rows, weighted)
 
 
 def _dispatch_per_sample(

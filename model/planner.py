@@ -2,7 +2,8 @@
 
 One decoder step (:meth:`AutoregressivePlanner.step`) is a pure tensor function with the step
 index as a tensor input; the 8-step loop (:meth:`AutoregressivePlanner.forward`) calls it, so
-training, evaluation and the exported ``decoder_step.onnx`` run the same code.
+training and evaluation run the same code; the serving graphs export its pieces
+(:meth:`AutoregressivePlanner.step_context`, the experts, :meth:`AutoregressivePlanner.step_head`).
 
 Indexing: the buffer holds T planning queries Q_1..Q_T (slots 0..T-1), initialised as learned
 queries plus the positional embedding (added once, here only). Step t (0-based) encodes the
@@ -36,15 +37,16 @@ import torch
 from torch import Tensor, nn
 
 from artemis.core.config import STATUS_DIM
+from artemis.model.attention import attend, key_values
 from artemis.model.config import PlannerConfig
 from artemis.model.moe import DISPATCH_MODES, build_moe, check_route_mask_shape
 
 _NEG = -1e9
-_CONTEXT_PREFIX = 2  # TE_t and Q_s precede the planning queries in C_t
+CONTEXT_PREFIX = 2  # TE_t and Q_s precede the planning queries in C_t
 
 
 class StepOutput(NamedTuple):
-    """One decoder step (the ``decoder_step.onnx`` contract, plus ``query``)."""
+    """One decoder step (``query`` is Q_{t+1}, the ego planning query after the last step)."""
 
     next_queries: Tensor  # [B,T,D] buffer with slot t+1 replaced
     mu: Tensor  # [B,3]
@@ -67,7 +69,7 @@ class PlannerOutput(NamedTuple):
 
 
 class EncoderLayer(nn.Module):
-    """Pre-norm transformer encoder layer with an additive attention mask."""
+    """Pre-norm transformer encoder layer with an additive attention mask [L,L] (or None)."""
 
     def __init__(self, d_model: int, num_heads: int, d_ffn: int, dropout: float) -> None:
         super().__init__()
@@ -81,7 +83,7 @@ class EncoderLayer(nn.Module):
 
     def forward(self, x: Tensor, attn_mask: Tensor | None) -> Tensor:
         h = self.norm_attn(x)
-        x = x + self.dropout(self.attn(h, h, h, attn_mask=attn_mask, need_weights=False)[0])
+        x = x + self.dropout(attend(self.attn, h, *key_values(self.attn, h), attn_mask))
         return x + self.dropout(self.ffn(self.norm_ffn(x)))
 
 
@@ -183,6 +185,37 @@ class AutoregressivePlanner(nn.Module):
             return query
         return query + self.waypoint_embed(waypoint / self.waypoint_scale)
 
+    @staticmethod
+    def _context(time: Tensor, ego_query: Tensor, encoded: Tensor) -> Tensor:
+        """C_t = [TE_t, Q_s, Q_1..]: [B, 2 + slots, D]."""
+        return torch.cat([time[:, None], ego_query[:, None], encoded], dim=1)
+
+    def step_head(self, query: Tensor, noise: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Q_{t+1} [B,D] -> μ_t, σ_t, y_t = μ_t + σ_t·noise [B,3] and the query to store in
+        slot t+1 (Q_{t+1} with the waypoint fed back)."""
+        mu, sigma = self.head(query)
+        waypoint = mu + sigma * noise
+        return mu, sigma, waypoint, self._feedback(query, waypoint)
+
+    def step_context(
+        self, filled: Tensor, ego_query: Tensor, step: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """The serving form of a step's context: the filled slots only, no padding.
+
+        filled [B,t+1,D] (the buffer's slots 0..t), ego_query [B,D], step (int64 scalar t) ->
+        C_t [B,t+3,D] and the router logits [B,E]. The encoder is causal and the slots after t
+        are masked out of every attention in :meth:`step`, so this C_t is :meth:`step`'s with
+        the masked rows dropped, and an expert's output at its last row is :meth:`step`'s
+        Q_{t+1}.
+        """
+        batch, length, d = filled.shape
+        slots = torch.arange(length, device=filled.device)
+        causal = torch.where(slots[None, :] > slots[:, None], _NEG, 0.0).to(filled.dtype)
+        encoded = self._encode(filled, causal)
+        time = self.time_embed(step.reshape(1)).expand(batch, d)
+        routing_query = torch.cat([time, ego_query, encoded[:, -1]], dim=-1)
+        return self._context(time, ego_query, encoded), self.moe.router(routing_query)
+
     def step(
         self,
         bev_tokens: Tensor,
@@ -202,17 +235,15 @@ class AutoregressivePlanner(nn.Module):
         positions = torch.arange(steps, device=queries.device)
         encoded = self._encode(queries, self.causal_mask)
         time = self.time_embed(index).expand(batch, d)
-        context = torch.cat([time[:, None], ego_query[:, None], encoded], dim=1)
+        context = self._context(time, ego_query, encoded)
         slot_bias = torch.where(positions <= step, 0.0, _NEG).to(queries.dtype)
-        prefix = torch.zeros(_CONTEXT_PREFIX, dtype=queries.dtype, device=queries.device)
-        key_bias = torch.cat([prefix, slot_bias]).expand(batch, steps + _CONTEXT_PREFIX)
+        prefix = torch.zeros(CONTEXT_PREFIX, dtype=queries.dtype, device=queries.device)
+        key_bias = torch.cat([prefix, slot_bias]).expand(batch, steps + CONTEXT_PREFIX)
         current = torch.index_select(encoded, 1, index).squeeze(1)
         routing_query = torch.cat([time, ego_query, current], dim=-1)
         moe = self.moe(bev_tokens, context, key_bias, routing_query, route_mask)
-        query = torch.index_select(moe.output, 1, index + _CONTEXT_PREFIX).squeeze(1)
-        mu, sigma = self.head(query)
-        waypoint = mu + sigma * noise
-        stored = self._feedback(query, waypoint)
+        query = torch.index_select(moe.output, 1, index + CONTEXT_PREFIX).squeeze(1)
+        mu, sigma, waypoint, stored = self.step_head(query, noise)
         replace = (positions == step + 1)[None, :, None]
         next_queries = torch.where(replace, stored[:, None], queries)
         return StepOutput(
@@ -232,11 +263,11 @@ class AutoregressivePlanner(nn.Module):
         batch, steps = bev_tokens.shape[0], self.config.num_steps
         encoded = self._encode(self.initial_queries(batch), None)
         time = self.time_embed.weight[:1].expand(batch, -1)
-        context = torch.cat([time[:, None], ego_query[:, None], encoded], dim=1)
+        context = self._context(time, ego_query, encoded)
         key_bias = torch.zeros(context.shape[:2], dtype=context.dtype, device=context.device)
         routing_query = torch.cat([time, ego_query, encoded.mean(dim=1)], dim=-1)
         moe = self.moe(bev_tokens, context, key_bias, routing_query, route_mask)
-        queries = moe.output[:, _CONTEXT_PREFIX:]
+        queries = moe.output[:, CONTEXT_PREFIX:]
         mu, sigma = self.head(queries)
 
         def per_step(x: Tensor) -> Tensor:
@@ -286,25 +317,3 @@ class AutoregressivePlanner(nn.Module):
             topk_indices=torch.stack([o.topk_indices for o in outputs], dim=1),
             ego_query=outputs[-1].query,
         )
-
-
-class DecoderStep(nn.Module):
-    """``planner.step`` as a module: the wrapper ``decoder_step.onnx`` is exported from.
-
-    Returns the :class:`StepOutput` fields as a plain tuple (the graph's output order).
-    """
-
-    def __init__(self, planner: AutoregressivePlanner) -> None:
-        super().__init__()
-        self.planner = planner
-
-    def forward(
-        self,
-        bev_tokens: Tensor,
-        ego_query: Tensor,
-        queries: Tensor,
-        step: Tensor,
-        route_mask: Tensor,
-        noise: Tensor,
-    ) -> tuple[Tensor, ...]:
-        return tuple(self.planner.step(bev_tokens, ego_query, queries, step, route_mask, noise))

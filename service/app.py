@@ -82,7 +82,13 @@ class ServiceState:
         concurrent_runs = 1 if s.batch_max > 1 else s.workers
         intra = intra_op_threads(cpus, concurrent_runs, s.threads)
         self.threads = {"available_cpus": cpus, "intra_op": intra, "runs": concurrent_runs}
-        self.runtime = runtime_factory(bundle, intra_op_threads=intra, inter_op_threads=1)
+        self.runtime = runtime_factory(
+            bundle,
+            intra_op_threads=intra,
+            inter_op_threads=1,
+            provider=s.provider,
+            precision=s.precision,
+        )
         self.manifest = self.runtime.manifest
         self.digest = self.runtime.digest
         experts = self.manifest.experts
@@ -98,6 +104,7 @@ class ServiceState:
             max_image_pixels=s.max_image_pixels,
             digest=self.digest,
             max_points=s.max_points,
+            decode_threads=cpus,
         )
         workers = max(s.workers, s.batch_max) if s.batch_max > 1 else s.workers
         self.admission = AdmissionController(workers, s.queue_size, s.retry_after_s)
@@ -110,11 +117,21 @@ class ServiceState:
             "bundle verified",
             extra={"bundle": str(bundle), "digest": self.digest, **self.threads},
         )
+        for group, resolved in self.runtime.execution.items():
+            if resolved.fallback:
+                log.warning(
+                    f"{group} graphs run on {resolved.provider}/{resolved.precision} instead of "
+                    f"the bundle's plan: {resolved.fallback}"
+                )
+        self.metrics.observe_execution(self.runtime.execution)
+        for group in self.runtime.execution:
+            self.metrics.intra_op_threads.labels(group=group).set(intra)
 
     def warm_up(self, on_fatal: Callable[[str], None] | None) -> None:
         """Run the runtime's warm-up ``warmup_runs`` times, then mark the service ready."""
         try:
             start = time.perf_counter()
+            self.tune_threads()
             for _ in range(self.settings.warmup_runs):
                 self.runtime.warmup()
             self.ready.set()
@@ -125,6 +142,23 @@ class ServiceState:
             log.exception(self.warmup_error)
             if on_fatal is not None:
                 on_fatal(self.warmup_error)
+
+    def tune_threads(self) -> None:
+        """Without a configured thread count, time 1 thread against the CPU share per run for
+        each graph group and keep the faster (small graphs often lose more to thread
+        hand-offs than they gain)."""
+        share = self.threads["intra_op"]
+        if self.settings.threads is not None or share <= 1:
+            return
+        timings = self.runtime.tune_threads((share, 1))
+        self.threads["intra_op"] = self.runtime.intra_op_threads
+        self.threads["tuned_ms"] = {
+            group: {str(k): round(v, 2) for k, v in by_count.items()}
+            for group, by_count in timings.items()
+        }
+        for group, threads in self.runtime.group_threads.items():
+            self.metrics.intra_op_threads.labels(group=group).set(threads or 0)
+        log.info("threads tuned", extra={"threads": self.runtime.group_threads, "timings": timings})
 
     def plan_blocking(self, body: PlanRequest, request_id: str, admitted_at: float) -> PlanResponse:
         """The work of one ``/plan`` request, on an admission worker thread."""
@@ -138,6 +172,8 @@ class ServiceState:
             self.admission.close(wait=True)
         if self.batcher is not None:
             self.batcher.close(self.settings.shutdown_grace_s)
+        if self.planner is not None:
+            self.planner.close()
 
 
 def _envelope(request: Request, status: int, code: str, message: str, headers=None) -> JSONResponse:
@@ -293,7 +329,8 @@ def create_app(
         """The manifest's public parts and the serving configuration."""
         if state.manifest is None:
             return not_ready(request)
-        return {**_public_manifest(state.manifest, state.digest), "serving": state.threads}
+        serving = {**state.threads, **state.runtime.serving_info()}
+        return {**_public_manifest(state.manifest, state.digest), "serving": serving}
 
     @app.get("/metrics", tags=["health"])
     async def metrics() -> Response:

@@ -16,6 +16,12 @@ from functools import partial
 from pathlib import Path
 
 from artemis.core.manifest import BundleError, load_bundle_manifest
+from artemis.service.execution import (
+    PRECISION_CHOICES,
+    PROVIDER_CHOICES,
+    ExecutionError,
+    resolve_execution,
+)
 from artemis.service.logging import configure_logging
 from artemis.service.settings import ServiceSettings, settings_from_env
 
@@ -50,6 +56,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--warmup-runs", type=int, help="warm-up plans before ready (ARTEMIS_WARMUP_RUNS)"
     )
     p.add_argument("--log-level", help="log level (ARTEMIS_LOG_LEVEL, default info)")
+    p.add_argument(
+        "--provider",
+        choices=PROVIDER_CHOICES,
+        help="execution provider of every graph (ARTEMIS_PROVIDER, default auto: the bundle's plan)",
+    )
+    p.add_argument(
+        "--precision",
+        choices=PRECISION_CHOICES,
+        help="inference precision, bf16 on OpenVINO only (ARTEMIS_PRECISION, default auto)",
+    )
     return p
 
 
@@ -73,10 +89,15 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(settings.log_level)
     bundle = settings.bundle_dir
     try:
-        load_bundle_manifest(bundle, verify=True)
+        manifest = load_bundle_manifest(bundle, verify=True)
     except BundleError as exc:
         hint = "" if settings.bundle else " (no --bundle given: this is the shipped demo bundle)"
         print(f"artemis serve: bad bundle{hint}: {exc}", file=sys.stderr)
+        return EXIT_BAD_BUNDLE
+    try:
+        resolve_execution(manifest.execution, settings.provider, settings.precision)
+    except ExecutionError as exc:
+        print(f"artemis serve: {exc}", file=sys.stderr)
         return EXIT_BAD_BUNDLE
     fatal: list[str] = []
     server: uvicorn.Server | None = None

@@ -12,10 +12,13 @@ import binascii
 import io
 import warnings
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Executor
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
+from artemis.core import features
+from artemis.core.config import CameraConfig
 from artemis.service.errors import ApiError
 
 IMAGE_FORMATS = ("JPEG", "PNG")
@@ -36,8 +39,14 @@ def decode_base64(text: str, field: str) -> bytes:
         raise invalid("invalid_base64", field, f"is not valid base64 ({exc})") from None
 
 
-def decode_image(text: str, field: str, max_pixels: int) -> np.ndarray:
-    """A base64 JPEG or PNG → RGB uint8 array [H, W, 3]."""
+def decode_image(
+    text: str, field: str, max_pixels: int, camera: CameraConfig | None = None
+) -> np.ndarray:
+    """A base64 JPEG or PNG → RGB uint8 array [H, W, 3].
+
+    With ``camera`` a JPEG decodes at the reduced size the features need
+    (:func:`artemis.core.features.camera_array`, the training path's decoder too).
+    """
     data = decode_base64(text, field)
     try:
         with warnings.catch_warnings():
@@ -54,6 +63,8 @@ def decode_image(text: str, field: str, max_pixels: int) -> np.ndarray:
                     field,
                     f"is {width}×{height} pixels, more than the limit of {max_pixels}",
                 )
+            if camera is not None:
+                return features.camera_array(image, camera)
             rgb = image.convert("RGB")
             rgb.load()
     except ApiError:
@@ -64,16 +75,25 @@ def decode_image(text: str, field: str, max_pixels: int) -> np.ndarray:
 
 
 def decode_cameras(
-    cameras: Mapping[str, str], expected: Sequence[str], max_pixels: int
+    cameras: Mapping[str, str],
+    expected: Sequence[str],
+    max_pixels: int,
+    camera: CameraConfig | None = None,
+    pool: Executor | None = None,
 ) -> dict[str, np.ndarray]:
-    """Every expected camera decoded; missing or unknown names are errors."""
+    """Every expected camera decoded (on ``pool`` in parallel where given: Pillow releases
+    the GIL while it decodes); missing or unknown names are errors."""
     missing = [name for name in expected if name not in cameras]
     if missing:
         raise invalid("missing_camera", "cameras", f"missing {missing}; expected {list(expected)}")
     unknown = sorted(set(cameras) - set(expected))
     if unknown:
         raise invalid("unknown_camera", "cameras", f"unknown {unknown}; expected {list(expected)}")
-    return {name: decode_image(cameras[name], f"cameras.{name}", max_pixels) for name in expected}
+    args = [(cameras[name], f"cameras.{name}", max_pixels, camera) for name in expected]
+    if pool is None:
+        return {name: decode_image(*a) for name, a in zip(expected, args, strict=True)}
+    futures = [pool.submit(decode_image, *a) for a in args]
+    return {name: f.result() for name, f in zip(expected, futures, strict=True)}
 
 
 def decode_lidar(text: str, num_fields: int, max_points: int) -> np.ndarray:

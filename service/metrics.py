@@ -8,6 +8,7 @@ gauges, refused requests, micro-batch sizes and expert activations.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from prometheus_client import (
@@ -71,6 +72,24 @@ class ServiceMetrics:
             registry=r,
         )
         self.ready = Gauge(f"{PREFIX}_ready", "1 once warm-up has finished", registry=r)
+        self.execution = Gauge(
+            f"{PREFIX}_execution_info",
+            "1 for the execution provider and precision each graph group runs on",
+            ["group", "provider", "precision"],
+            registry=r,
+        )
+        self.intra_op_threads = Gauge(
+            f"{PREFIX}_intra_op_threads",
+            "onnxruntime intra-op threads per run, by graph group",
+            ["group"],
+            registry=r,
+        )
+        self.expert_rows = Counter(
+            f"{PREFIX}_expert_rows",
+            "Decoder rows each expert ran on (sparse dispatch: only the experts a row needs)",
+            ["expert"],
+            registry=r,
+        )
 
     def bind_admission(
         self, queue_depth: Callable[[], float], in_flight: Callable[[], float]
@@ -78,6 +97,18 @@ class ServiceMetrics:
         """Read the gauges from the admission controller at scrape time."""
         self.queue_depth.set_function(queue_depth)
         self.in_flight.set_function(in_flight)
+
+    def observe_execution(self, execution: Mapping[str, Any]) -> None:
+        """One series per graph group: what it really runs on (after any fallback)."""
+        for group, resolved in execution.items():
+            self.execution.labels(
+                group=group, provider=resolved.provider, precision=resolved.precision
+            ).set(1)
+
+    def observe_expert_rows(self, rows: Mapping[str, int]) -> None:
+        for expert, count in rows.items():
+            if count:
+                self.expert_rows.labels(expert=expert).inc(count)
 
     def observe_request(self, route: str, method: str, status: int, seconds: float) -> None:
         self.requests.labels(route=route, method=method, status=str(status)).inc()

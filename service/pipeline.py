@@ -8,6 +8,7 @@ decoder steps, refinement) and splits the result back, feeding diagnostics and m
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol
 
 import numpy as np
@@ -36,7 +37,14 @@ class Runtime(Protocol):
     digest: str
     feature_config: FeatureConfig
 
+    execution: dict[str, Any]
+    intra_op_threads: int | None
+
     def warmup(self) -> Any: ...
+
+    def serving_info(self) -> dict[str, Any]: ...
+
+    def tune_threads(self, candidates: Any) -> dict[int, float]: ...
 
     def plan(
         self,
@@ -67,6 +75,7 @@ class Planner:
         max_image_pixels: int,
         digest: str,
         max_points: int | None = None,
+        decode_threads: int = 1,
     ) -> None:
         self.runtime = runtime
         self.manifest = manifest
@@ -78,7 +87,15 @@ class Planner:
         bundle_limit = self.feature_config.lidar.max_points
         self.max_points = bundle_limit if max_points is None else min(max_points, bundle_limit)
         self.model_info = ModelInfo(name=manifest.name, version=manifest.version, digest=digest)
+        # Camera decoding in parallel: one thread per camera, bounded by the CPUs.
+        self.decode_pool = ThreadPoolExecutor(
+            max_workers=max(1, min(len(self.feature_config.camera.cameras), decode_threads)),
+            thread_name_prefix="artemis-decode",
+        )
         self.interval_s = manifest.trajectory.interval_s
+
+    def close(self) -> None:
+        self.decode_pool.shutdown(wait=True)
 
     def prepare(
         self, request: PlanRequest, request_id: str, admitted_at: float | None = None
@@ -97,8 +114,9 @@ class Planner:
             )
         start = time.perf_counter()
         admitted_at = start if admitted_at is None else admitted_at
+        camera = self.feature_config.camera
         images = decode_cameras(
-            request.cameras, self.feature_config.camera.cameras, self.max_image_pixels
+            request.cameras, camera.cameras, self.max_image_pixels, camera, self.decode_pool
         )
         points = decode_lidar(request.lidar.points, request.lidar.num_fields, self.max_points)
         decoded = time.perf_counter()
@@ -148,6 +166,7 @@ class Planner:
         self.diagnostics.record(weights, topk, [p.command for p in batch])
         self.metrics.observe_routing(topk, self.manifest.experts.names)
         self.metrics.batch_size.observe(len(batch))
+        self.metrics.observe_expert_rows(getattr(result, "expert_rows", {}))
         stage_ms = {k: float(v) for k, v in result.timings_ms.items() if k != "total"}
         responses = []
         for i, item in enumerate(batch):

@@ -1,4 +1,5 @@
-"""The numpy + onnxruntime planner: one bundle, perception once, 8 decoder steps, refinement.
+"""The numpy + onnxruntime planner: perception and BEV keys/values once, 8 sparse MoE decoder
+steps, refinement.
 
 This is the reference inference pipeline the service runs and the export parity tests check
 against the PyTorch model. It imports numpy, onnxruntime and :mod:`artemis.core` only.
@@ -8,15 +9,19 @@ run-major (row ``r * B + b`` is run ``r`` of sample ``b``): run 0 is the routed 
 bundle's routing mode: learned, forced or by command), runs ``1..E`` force each private expert
 when ``proposals`` is asked, and the last ``samples`` runs are routed like run 0 but draw the
 waypoint from the Gaussian head with noise from ``np.random.default_rng(seed)`` (see
-:func:`sample_noise`). So each of the 8 steps is a single ``decoder_step`` call, and the
-refinement is a single call over all runs: proposals and samples are refined trajectories,
-exactly as the PyTorch model refines them.
+:func:`sample_noise`). Each step runs the step encoder and router once on every row, routes
+in numpy (:mod:`artemis.service.moe`), runs each expert once on the block of rows that needs
+it (batch reallocation: a routed row needs its top-k experts, a forced row one, and the shared
+experts every row), then the head once; the experts attend to BEV keys and values computed
+once per plan. The refinement is a single call over all runs: proposals and samples are
+refined trajectories, exactly as the PyTorch model refines them.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,20 +31,30 @@ import onnxruntime as ort
 
 from artemis.core.config import DRIVING_COMMANDS, STATUS_DIM, FeatureConfig
 from artemis.core.manifest import (
-    DECODER_OUTPUTS,
-    GRAPH_IO,
+    GRAPH_GROUPS,
     PERCEPTION_OUTPUTS,
     BundleError,
+    ExecutionPlan,
     GraphSpec,
     Manifest,
     bundle_digest,
+    graph_group,
+    graph_io,
     load_bundle_manifest,
 )
+from artemis.service.execution import Resolved, resolve_execution, session_providers
+from artemis.service.moe import ExpertBlock, dispatch_experts, route
 
 POSE_DIM = 3  # x, y, heading
 NUM_COMMANDS = len(DRIVING_COMMANDS)
 PERCEIVED: tuple[str, ...] = ("bev_semantic", "agent_states", "agent_logits")
 ROUTING_MODES: tuple[str, ...] = ("learned", "forced", "command")  # model/config.py RoutingMode
+# The plan stages (``PlanResult.timings_ms``) each graph group runs in.
+GROUP_STAGES: dict[str, tuple[str, ...]] = {
+    "perception": ("perception", "bev_kv"),
+    "decoder": ("decoder",),
+    "refinement": ("refinement",),
+}
 
 
 @dataclass
@@ -47,7 +62,8 @@ class PlanResult:
     """One plan per sample (all numpy): trajectories [B,T,3] in the current ego frame.
 
     ``perception`` holds what the model saw, per sample: ``bev_semantic`` [B,C,H,W] logits,
-    ``agent_states`` [B,A,5] (x, y, heading, length, width) and ``agent_logits`` [B,A]."""
+    ``agent_states`` [B,A,5] (x, y, heading, length, width) and ``agent_logits`` [B,A];
+    ``expert_rows`` how many rows each expert ran on over the steps (sparse dispatch)."""
 
     trajectory: np.ndarray
     initial_trajectory: np.ndarray
@@ -58,6 +74,7 @@ class PlanResult:
     samples: np.ndarray | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     perception: dict[str, np.ndarray] = field(default_factory=dict)
+    expert_rows: dict[str, int] = field(default_factory=dict)
 
 
 def sample_noise(rng: np.random.Generator, samples: int, num_steps: int, batch: int) -> np.ndarray:
@@ -74,8 +91,15 @@ def one_hot(indices: np.ndarray, depth: int) -> np.ndarray:
     return (np.asarray(indices)[:, None] == np.arange(depth)[None, :]).astype(np.float32)
 
 
-def session_options(intra_op_threads: int | None, inter_op_threads: int) -> ort.SessionOptions:
-    """Sequential execution; ``intra_op_threads=None`` keeps onnxruntime's default (0 = auto)."""
+def session_options(
+    intra_op_threads: int | None, inter_op_threads: int, spinning: bool = False
+) -> ort.SessionOptions:
+    """Sequential execution; ``intra_op_threads=None`` keeps onnxruntime's default (0 = auto).
+
+    ``spinning=False`` (default) lets idle pool threads sleep instead of busy-waiting between
+    ops: on a shared or oversubscribed machine spinning threads steal the cores that the other
+    requests and processes need (reference: onnxruntime's thread-management notes).
+    """
     options = ort.SessionOptions()
     if intra_op_threads is not None:
         if intra_op_threads < 1:
@@ -86,12 +110,14 @@ def session_options(intra_op_threads: int | None, inter_op_threads: int) -> ort.
     options.inter_op_num_threads = inter_op_threads
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
+    options.add_session_config_entry("session.inter_op.allow_spinning", "1" if spinning else "0")
     return options
 
 
 def _check_session(name: str, session: ort.InferenceSession, spec: GraphSpec) -> None:
     """The graph file, the manifest and this runtime must agree on every input/output name."""
-    expected_in, expected_out = GRAPH_IO[name]
+    expected_in, expected_out = graph_io(name)
     actual_in = tuple(i.name for i in session.get_inputs())
     actual_out = tuple(o.name for o in session.get_outputs())
     declared_in = tuple(s.name for s in spec.inputs)
@@ -140,8 +166,25 @@ def _routing(manifest: Manifest) -> tuple[str, int | None]:
     return routing, forced
 
 
+def _normalize_topk(manifest: Manifest) -> bool:
+    """``model_config.planner.normalize_topk`` (whether the top-k gates are renormalised)."""
+    value = manifest.config.get("planner", {}).get("normalize_topk")
+    if not isinstance(value, bool):
+        raise BundleError(
+            f"manifest model_config.planner.normalize_topk must be true or false, got {value!r}"
+        )
+    return value
+
+
 class PlannerRuntime:
-    """Loads a bundle into onnxruntime (CPU) and plans: see the module docstring."""
+    """Loads a bundle into onnxruntime and plans: see the module docstring.
+
+    ``provider`` / ``precision`` ("auto": the manifest's execution plan where this machine
+    can run it) choose the execution provider per graph group (:mod:`.execution`);
+    ``spinning`` is onnxruntime's thread spin-waiting (off suits a shared machine);
+    ``plan`` replaces the manifest's execution plan (benchmarks, accuracy checks);
+    ``expert_parallelism`` > 1 runs the experts of a step concurrently on that many threads.
+    """
 
     def __init__(
         self,
@@ -150,26 +193,33 @@ class PlannerRuntime:
         inter_op_threads: int = 1,
         *,
         verify: bool = True,
-        providers: tuple[str, ...] = ("CPUExecutionProvider",),
+        provider: str = "auto",
+        precision: str = "auto",
+        spinning: bool = False,
+        plan: ExecutionPlan | None = None,
+        expert_parallelism: int = 1,
     ) -> None:
         self.bundle_dir = Path(bundle_dir)
         self.manifest: Manifest = load_bundle_manifest(self.bundle_dir, verify=verify)
         self.digest = bundle_digest(self.bundle_dir)
         self.feature_config = FeatureConfig.from_dict(self.manifest.preprocessing)
-        options = session_options(intra_op_threads, inter_op_threads)
-        self.sessions: dict[str, ort.InferenceSession] = {}
-        for name, spec in self.manifest.graphs.items():
-            try:
-                session = ort.InferenceSession(
-                    str(self.bundle_dir / spec.file), options, providers=list(providers)
-                )
-            except Exception as exc:
-                raise BundleError(f"onnxruntime cannot load {spec.file}: {exc}") from exc
-            _check_session(name, session, spec)
-            self.sessions[name] = session
+        self.execution: dict[str, Resolved] = resolve_execution(
+            plan or self.manifest.execution, provider, precision
+        )
+        self.inter_op_threads = inter_op_threads
+        self.spinning = spinning
+        if expert_parallelism < 1:
+            raise ValueError(f"expert_parallelism must be >= 1, got {expert_parallelism}")
+        self.expert_parallelism = expert_parallelism
+        self.expert_pool = (
+            ThreadPoolExecutor(expert_parallelism, thread_name_prefix="artemis-expert")
+            if expert_parallelism > 1
+            else None
+        )
         experts = self.manifest.experts
         self.num_experts = experts.num_private
         self.top_k = experts.top_k
+        self.normalize_topk = _normalize_topk(self.manifest)
         self.num_steps = self.manifest.trajectory.num_poses
         self.routing, self.forced_expert = _routing(self.manifest)
         # The manifest's ExpertLayout validator guarantees every driving command is mapped.
@@ -179,6 +229,81 @@ class PlannerRuntime:
         perception = self.manifest.graphs.perception
         self.camera_shape = tuple(_static_dim(perception, "camera", a) for a in (1, 2, 3))
         self.lidar_shape = tuple(_static_dim(perception, "lidar", a) for a in (1, 2, 3))
+        self.load_sessions(intra_op_threads)
+
+    def load_sessions(self, intra_op_threads: int | Mapping[str, int | None] | None) -> None:
+        """(Re)create every graph's session: ``intra_op_threads`` threads each, or per graph
+        group (``{"perception": 2, "decoder": 1, "refinement": 1}``)."""
+        if intra_op_threads is None or isinstance(intra_op_threads, int):
+            intra_op_threads = dict.fromkeys(GRAPH_GROUPS, intra_op_threads)
+        missing = [g for g in GRAPH_GROUPS if g not in intra_op_threads]
+        if missing:
+            raise ValueError(f"intra_op_threads lacks the graph groups {missing}")
+        self.group_threads: dict[str, int | None] = {g: intra_op_threads[g] for g in GRAPH_GROUPS}
+        sessions: dict[str, ort.InferenceSession] = {}
+        for name, spec in self.manifest.graphs.items():
+            group = graph_group(name)
+            threads = self.group_threads[group]
+            options = session_options(threads, self.inter_op_threads, self.spinning)
+            try:
+                session = ort.InferenceSession(
+                    str(self.bundle_dir / spec.file),
+                    options,
+                    providers=session_providers(self.execution[group], threads),
+                )
+            except Exception as exc:
+                raise BundleError(f"onnxruntime cannot load {spec.file}: {exc}") from exc
+            _check_session(name, session, spec)
+            sessions[name] = session
+        self.sessions = sessions
+        names = self.manifest.experts
+        # private experts in router order, then the shared ones: the BEV keys' expert axis
+        self.expert_sessions = [sessions[n] for n in names.all_names]
+
+    @property
+    def intra_op_threads(self) -> int | None:
+        """The most threads any graph group uses."""
+        counts = [t for t in self.group_threads.values() if t is not None]
+        return max(counts) if counts else None
+
+    def providers_in_use(self) -> dict[str, list[str]]:
+        """Graph → the providers onnxruntime actually assigned to its session."""
+        return {name: list(session.get_providers()) for name, session in self.sessions.items()}
+
+    def serving_info(self) -> dict[str, Any]:
+        """What really runs: provider and precision per graph group (with the reason of any
+        fallback), the sessions' providers, threads and spinning."""
+        return {
+            "layout": "sparse-moe",
+            "execution": {group: r.describe() for group, r in self.execution.items()},
+            "session_providers": self.providers_in_use(),
+            "intra_op_threads": dict(self.group_threads),
+            "spinning": self.spinning,
+            "expert_parallelism": self.expert_parallelism,
+        }
+
+    def tune_threads(
+        self, candidates: Sequence[int], plans: int = 3
+    ) -> dict[str, dict[int, float]]:
+        """Per graph group, the candidate intra-op thread count whose stage of a plan is
+        fastest (best of ``plans`` timings of the warm-up plan), kept loaded. The groups run
+        one after another, so each can take its own count: convolutions gain from threads
+        where the small decoder graphs lose to the hand-offs. Returns group → candidate →
+        best stage time in ms."""
+        timings: dict[str, dict[int, float]] = {group: {} for group in GRAPH_GROUPS}
+        for threads in dict.fromkeys(candidates):
+            self.load_sessions(threads)
+            self.warmup()
+            best = dict.fromkeys(GRAPH_GROUPS, float("inf"))
+            for _ in range(plans):
+                result = self.warmup(proposals=False)
+                for group, names in GROUP_STAGES.items():
+                    best[group] = min(best[group], sum(result.timings_ms[n] for n in names))
+            for group in GRAPH_GROUPS:
+                timings[group][threads] = best[group]
+        self.load_sessions({g: min(t, key=t.get) for g, t in timings.items()})
+        self.warmup()
+        return timings
 
     # ------------------------------------------------------------------ inputs
     def _validated(self, camera: Any, lidar: Any, status: Any) -> tuple[np.ndarray, ...]:
@@ -232,42 +357,90 @@ class PlannerRuntime:
         )
         return dict(zip(PERCEPTION_OUTPUTS, outputs, strict=True))
 
+    def bev_key_values(self, bev_tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every expert layer's cross-attention keys and values, [B, X, layers, H, N, D/H]
+        each; the expert axis is the manifest's ``experts.all_names`` order."""
+        keys, values = self.sessions["bev_kv"].run(None, {"bev_tokens": bev_tokens})
+        return keys, values
+
     def decode(
         self,
         perception: Mapping[str, np.ndarray],
+        bev_kv: tuple[np.ndarray, np.ndarray],
         route_mask: np.ndarray,
         noise: np.ndarray,
     ) -> dict[str, np.ndarray]:
         """The T autoregressive steps for R·B stacked runs; ``noise`` [T, R·B, 3].
 
-        Returns per-step values stacked on axis 1 and ``planning_query`` [R·B, D], the last
-        step's Q_{t+1}: the ego planning query the refinement attends to.
+        Returns per-step values stacked on axis 1, ``planning_query`` [R·B, D] (the last
+        step's Q_{t+1}: the ego planning query the refinement attends to) and
+        ``expert_rows`` [X] (rows each expert ran on, summed over the steps).
         """
         rows = route_mask.shape[0]
-        repeats = rows // perception["bev_tokens"].shape[0]
-        bev = np.tile(perception["bev_tokens"], (repeats, 1, 1))
+        batch = perception["bev_tokens"].shape[0]
+        repeats = rows // batch
+        sample = np.arange(rows) % batch
         ego = np.tile(perception["ego_query"], (repeats, 1))
         queries = np.tile(perception["plan_queries"], (repeats, 1, 1))
-        collected: dict[str, list[np.ndarray]] = {
-            k: [] for k in DECODER_OUTPUTS if k not in ("next_queries", "query")
-        }
-        last_query = ego
-        session = self.sessions["decoder_step"]
+        keys, values = bev_kv
+        # Per expert: its keys/values per sample, and (built on first use) per row.
+        per_sample = [
+            (np.ascontiguousarray(keys[:, x]), np.ascontiguousarray(values[:, x]))
+            for x in range(keys.shape[1])
+        ]
+        per_row: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        expert_rows = np.zeros(keys.shape[1], dtype=np.int64)
+        names = ("mu", "sigma", "waypoint", "router_weights", "topk_indices")
+        collected: dict[str, list[np.ndarray]] = {k: [] for k in names}
+        encoder, head = self.sessions["step_encoder"], self.sessions["step_head"]
+        every_row = np.arange(rows)
+        shared_blocks = [
+            ExpertBlock(x, every_row, np.ones(rows, dtype=np.float32))
+            for x in range(self.num_experts, len(self.expert_sessions))
+        ]
+        query = ego
         for step in range(self.num_steps):
-            feeds = {
-                "bev_tokens": bev,
-                "ego_query": ego,
-                "queries": queries,
-                "step": np.array(step, dtype=np.int64),
-                "route_mask": route_mask,
-                "noise": noise[step],
-            }
-            outputs = dict(zip(DECODER_OUTPUTS, session.run(None, feeds), strict=True))
-            queries, last_query = outputs["next_queries"], outputs["query"]
-            for key in collected:
-                collected[key].append(outputs[key])
+            context, logits = encoder.run(
+                None,
+                {
+                    "filled_queries": np.ascontiguousarray(queries[:, : step + 1]),
+                    "ego_query": ego,
+                    "step": np.array(step, dtype=np.int64),
+                },
+            )
+            routing = route(logits, route_mask, self.top_k, self.normalize_topk)
+
+            def run_expert(index: int, picked: np.ndarray, context=context) -> np.ndarray:
+                """Expert ``index`` on the rows ``picked`` (ascending, unique)."""
+                session = self.expert_sessions[index]
+                if picked.shape[0] == rows:  # every row: no gather
+                    if index not in per_row:
+                        k, v = per_sample[index]
+                        per_row[index] = (k, v) if rows == batch else (k[sample], v[sample])
+                    feed_context, (feed_keys, feed_values) = context, per_row[index]
+                else:
+                    k, v = per_sample[index]
+                    feed_context, feed_keys, feed_values = (
+                        context[picked],
+                        k[sample[picked]],
+                        v[sample[picked]],
+                    )
+                expert_rows[index] += picked.shape[0]
+                feeds = {"context": feed_context, "bev_keys": feed_keys, "bev_values": feed_values}
+                return session.run(None, feeds)[0]
+
+            moe, _ = dispatch_experts(run_expert, routing, shared_blocks, self.expert_pool)
+            query = context[:, -1] + moe
+            mu, sigma, waypoint, stored = head.run(None, {"query": query, "noise": noise[step]})
+            if step + 1 < self.num_steps:
+                queries[:, step + 1] = stored
+            for key, value in zip(
+                names, (mu, sigma, waypoint, routing.weights, routing.topk_indices), strict=True
+            ):
+                collected[key].append(value)
         decoded = {k: np.stack(v, axis=1) for k, v in collected.items()}
-        decoded["planning_query"] = last_query
+        decoded["planning_query"] = query
+        decoded["expert_rows"] = expert_rows
         return decoded
 
     def refine(
@@ -320,10 +493,12 @@ class PlannerRuntime:
         t0 = time.perf_counter()
         perception = self.perceive(camera, lidar, status)
         t1 = time.perf_counter()
-        decoded = self.decode(perception, np.concatenate(masks, axis=0), noise)
+        bev_kv = self.bev_key_values(perception["bev_tokens"])
         t2 = time.perf_counter()
-        refined = self.refine(decoded["waypoint"], decoded["planning_query"], perception)
+        decoded = self.decode(perception, bev_kv, np.concatenate(masks, axis=0), noise)
         t3 = time.perf_counter()
+        refined = self.refine(decoded["waypoint"], decoded["planning_query"], perception)
+        t4 = time.perf_counter()
 
         def per_run(array: np.ndarray) -> np.ndarray:
             return array.reshape(runs, batch, *array.shape[1:])
@@ -341,17 +516,26 @@ class PlannerRuntime:
             perception={k: perception[k] for k in PERCEIVED},
             timings_ms={
                 "perception": (t1 - t0) * 1e3,
-                "decoder": (t2 - t1) * 1e3,
-                "refinement": (t3 - t2) * 1e3,
-                "total": (t3 - start) * 1e3,
+                "bev_kv": (t2 - t1) * 1e3,
+                "decoder": (t3 - t2) * 1e3,
+                "refinement": (t4 - t3) * 1e3,
+                "total": (t4 - start) * 1e3,
             },
+            expert_rows=dict(
+                zip(self.manifest.experts.all_names, decoded["expert_rows"].tolist(), strict=True)
+            ),
         )
 
-    def warmup(self, runs: int = 1) -> None:
-        """Plan zeros (with proposals and one sample) so every graph and shape is initialised."""
+    def warmup(self, runs: int = 1, proposals: bool = True) -> PlanResult:
+        """Plan zeros (with proposals and one sample) so every graph and shape is initialised;
+        ``proposals=False`` is one plain routed plan. Returns the last plan."""
         camera = np.zeros((1, *self.camera_shape), dtype=np.float32)
         lidar = np.zeros((1, *self.lidar_shape), dtype=np.float32)
         status = np.zeros((1, STATUS_DIM), dtype=np.float32)
         status[0, DRIVING_COMMANDS.index("straight")] = 1.0
         for _ in range(runs):
-            self.plan(camera, lidar, status, proposals=True, samples=1, seed=0)
+            if proposals:
+                result = self.plan(camera, lidar, status, proposals=True, samples=1, seed=0)
+            else:
+                result = self.plan(camera, lidar, status)
+        return result

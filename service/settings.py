@@ -12,6 +12,8 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from artemis.service.execution import PRECISION_CHOICES, PROVIDER_CHOICES
+
 MIB = 1024 * 1024
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEMO_BUNDLE_RELATIVE = Path("bundles") / "artemis-demo"
@@ -29,7 +31,10 @@ class ServiceSettings:
     of compatible concurrent requests (see ``bench/bench_service.py``); it is off by default
     because it only pays under concurrent load (measured in ``bench/results/service.json``).
     ``max_points`` caps LiDAR points below the bundle's own ``lidar.max_points`` (None: the
-    bundle's limit).
+    bundle's limit). ``threads=None`` also lets warm-up time 1 thread against the CPU share
+    and keep the faster. ``provider`` (auto / cpu / openvino) and ``precision`` (auto / fp32 /
+    bf16) choose the execution provider of every graph; ``auto`` takes the bundle's execution
+    plan where this machine can run it (``artemis.service.execution``).
     """
 
     bundle: Path | None = None
@@ -49,6 +54,8 @@ class ServiceSettings:
     retry_after_s: int = 1
     warmup_runs: int = 1
     log_level: str = "info"
+    provider: str = "auto"
+    precision: str = "auto"
 
     def __post_init__(self) -> None:
         checks = {
@@ -65,6 +72,8 @@ class ServiceSettings:
             "shutdown_grace_s": self.shutdown_grace_s >= 0,
             "retry_after_s": self.retry_after_s >= 1,
             "warmup_runs": self.warmup_runs >= 0,
+            "provider": self.provider in PROVIDER_CHOICES,
+            "precision": self.precision in PRECISION_CHOICES,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
@@ -99,6 +108,8 @@ ENV_NAMES: dict[str, str] = {
     "retry_after_s": "ARTEMIS_RETRY_AFTER_S",
     "warmup_runs": "ARTEMIS_WARMUP_RUNS",
     "log_level": "ARTEMIS_LOG_LEVEL",
+    "provider": "ARTEMIS_PROVIDER",
+    "precision": "ARTEMIS_PRECISION",
 }
 
 

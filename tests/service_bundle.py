@@ -23,6 +23,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from artemis.core.config import CameraConfig
+
 ROOT = Path(__file__).resolve().parents[1]
 # What the exported bundle depends on: the network code, the exporter, the shared configs.
 SOURCE_GLOBS = (
@@ -148,11 +150,21 @@ def scene_points(folder: Path) -> np.ndarray:
     return np.ascontiguousarray(read_pcd(folder / "lidar.pcd").T, dtype="<f4")
 
 
-def load_scene(folder: Path) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, Any]]:
-    """The scene's decoded RGB images, points [N, 6] and ego state."""
-    images = {
-        n: np.asarray(Image.open(folder / f"{n.upper()}.jpg").convert("RGB")) for n in CAMERAS
-    }
+def load_scene(
+    folder: Path, camera: CameraConfig | None = None
+) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, Any]]:
+    """The scene's decoded RGB images (as the features of ``camera`` decode them, e.g. a JPEG
+    at a reduced scale; full size without it), points [N, 6] and ego state."""
+    from artemis.core.features import camera_array
+
+    images = {}
+    for name in CAMERAS:
+        with Image.open(folder / f"{name.upper()}.jpg") as image:
+            images[name] = (
+                camera_array(image, camera)
+                if camera is not None
+                else np.asarray(image.convert("RGB"))
+            )
     return images, scene_points(folder), json.loads((folder / "ego.json").read_text())
 
 
@@ -183,8 +195,8 @@ def offline_plan(bundle: Path, folder: Path, threads: int = 1, **options: Any) -
     from artemis.service.runtime import PlannerRuntime
 
     runtime = PlannerRuntime(bundle, intra_op_threads=threads)
-    images, points, ego = load_scene(folder)
     cfg = runtime.feature_config
+    images, points, ego = load_scene(folder, cfg.camera)
     command = np.eye(len(DRIVING_COMMANDS), dtype=np.float32)[
         DRIVING_COMMANDS.index(ego["driving_command"])
     ]

@@ -109,3 +109,96 @@ def test_ego_status_order_and_errors() -> None:
         ego_status([1, 0], [0, 0], [1, 0, 0])
     with pytest.raises(ValueError, match="velocity has non-finite"):
         ego_status([np.nan, 0], [0, 0], [1, 0, 0, 0])
+
+
+def _scene_jpeg(width: int, height: int, seed: int = 0, quality: int = 90) -> bytes:
+    """A camera-like JPEG: smooth sky and road gradients, blocky objects, lane marks, noise."""
+    import io
+
+    from PIL import Image
+
+    rng = np.random.default_rng(seed)
+    rows, cols = np.mgrid[0:height, 0:width].astype(np.float32)
+    image = np.empty((height, width, 3), dtype=np.float32)
+    horizon = height * 0.48
+    sky = rows < horizon
+    image[..., 0] = np.where(sky, 120 + 60 * rows / horizon, 70 + 30 * rows / height)
+    image[..., 1] = np.where(sky, 160 + 50 * rows / horizon, 70 + 25 * rows / height)
+    image[..., 2] = np.where(sky, 230 - 20 * rows / horizon, 75 + 20 * rows / height)
+    for _ in range(12):
+        x, y = rng.integers(0, width - 200), rng.integers(int(horizon) - 80, height - 120)
+        w, h = rng.integers(40, 200), rng.integers(30, 120)
+        image[y : y + h, x : x + w] = rng.integers(20, 240, 3)
+    lane = (np.abs(cols - width / 2 - (rows - horizon) * 0.9) < 4) & (rows > horizon)
+    image[lane] = 235
+    image += rng.normal(0, 6, image.shape)
+    buffer = io.BytesIO()
+    Image.fromarray(np.clip(image, 0, 255).astype(np.uint8)).save(buffer, "JPEG", quality=quality)
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("size", "target", "reduction"),
+    [
+        ((1920, 1080), (1024, 256), 4),  # paper input from NAVSIM cameras: a plain crop
+        ((1920, 1080), (256, 64), 8),  # demo input
+        ((640, 360), (1024, 256), 1),  # smaller than the input needs: full size
+        ((640, 360), (256, 64), 4),
+        ((1921, 1081), (1024, 256), 4),  # odd sizes round up
+    ],
+)
+def test_jpeg_reduction_is_the_largest_that_still_covers_the_input(size, target, reduction):
+    from artemis.core.features import jpeg_reduction, stitched_size
+
+    cfg = CameraConfig(width=target[0], height=target[1])
+    assert jpeg_reduction(*size, cfg) == reduction
+    if reduction < 8:  # one step further would not cover the input
+        finer = -(-size[0] // (2 * reduction)), -(-size[1] // (2 * reduction))
+        width, height = stitched_size(*finer, cfg)
+        assert width < target[0] or height < target[1]
+    assert (
+        jpeg_reduction(*size, CameraConfig(width=target[0], height=target[1], jpeg_draft=False))
+        == 1
+    )
+
+
+def test_draft_decoding_makes_the_paper_stitch_a_crop_and_stays_close_to_full_size() -> None:
+    """1920×1080 JPEGs for the 1024×256 input: decoded at 1/4 (480×270), the stitched crops are
+    exactly the input size (no resize), and the features stay within a bounded distance of the
+    full-size decode + bilinear resize (the training path of older bundles)."""
+    import io
+
+    from PIL import Image
+
+    from artemis.core.features import camera_array
+
+    draft_cfg = CameraConfig()
+    full_cfg = CameraConfig(jpeg_draft=False)
+    jpegs = {n: _scene_jpeg(1920, 1080, seed=i) for i, n in enumerate(draft_cfg.cameras)}
+    drafted = {n: camera_array(Image.open(io.BytesIO(b)), draft_cfg) for n, b in jpegs.items()}
+    full = {n: camera_array(Image.open(io.BytesIO(b)), full_cfg) for n, b in jpegs.items()}
+    assert {a.shape for a in drafted.values()} == {(270, 480, 3)}
+    assert {a.shape for a in full.values()} == {(1080, 1920, 3)}
+    fast = stitch_cameras(drafted, draft_cfg)
+    slow = stitch_cameras(full, full_cfg)
+    assert fast.shape == slow.shape == (3, 256, 1024)
+    diff = np.abs(fast - slow)
+    # measured on these images: mean 0.007 (1.7 grey levels), p99 0.035, driven by the noise
+    # that the block average removes and two-tap bilinear sampling keeps
+    assert diff.mean() < 0.015, diff.mean()
+    assert np.percentile(diff, 99) < 0.08
+
+
+def test_an_exact_size_stitch_equals_the_interpolating_path() -> None:
+    """The crop-only fast path returns what the bilinear path computes at scale 1."""
+    cams = _cams(270, 480)
+    cfg = CameraConfig()
+    fast = stitch_cameras(cams, cfg)
+    top, side = camera_crop(270, 480, cfg)
+    crops = [
+        cams["cam_l0"][top:-top, side:-side],
+        cams["cam_f0"][top:-top],
+        cams["cam_r0"][top:-top, side:-side],
+    ]
+    expected = resize_bilinear(np.concatenate(crops, axis=1), 256, 1024) / 255.0
+    np.testing.assert_allclose(fast, expected.transpose(2, 0, 1), atol=1e-7)

@@ -31,12 +31,14 @@ def _graph(path: Path) -> dict:
 @pytest.fixture()
 def bundle(tmp_path: Path) -> Path:
     """A bundle whose graph files are arbitrary bytes: the manifest layer only checks hashes."""
-    graphs = {}
-    for i, name in enumerate(GRAPH_NAMES):
+    graphs: dict = {"experts": {}}
+    experts = [f"expert_{i}" for i in range(5)] + ["shared_0"]
+    for i, name in enumerate([*GRAPH_NAMES, *experts]):
         path = tmp_path / f"{name}.onnx"
         path.write_bytes(bytes([i]) * (100 + i))
-        graphs[name] = _graph(path)
+        (graphs["experts"] if name in experts else graphs)[name] = _graph(path)
     data = {
+        "format": 2,
         "name": "artemis-demo",
         "version": "0.1.0",
         "created": "2025-01-01T00:00:00Z",
@@ -44,7 +46,8 @@ def bundle(tmp_path: Path) -> Path:
         "preprocessing": {"camera": {"width": 256}},
         "trajectory": {"num_poses": 8, "interval_s": 0.5},
         "experts": {
-            "names": [f"expert_{i}" for i in range(5)],
+            "names": experts[:5],
+            "shared_names": ["shared_0"],
             "num_private": 5,
             "num_shared": 1,
             "top_k": 2,
@@ -52,6 +55,7 @@ def bundle(tmp_path: Path) -> Path:
         },
         "graphs": graphs,
         "precision": {"perception": "int8", "calibration": "random feature tensors"},
+        "execution": {"perception": {"provider": "openvino", "precision": "bf16"}},
         "provenance": {"data": "random", "seed": 0, "commit": "abc", "checkpoint": "c.pt"},
     }
     (tmp_path / MANIFEST_FILE).write_text(json.dumps(data))
@@ -70,6 +74,10 @@ def test_valid_bundle_loads_and_round_trips(bundle: Path) -> None:
     assert manifest.config == {"name": "demo"}
     assert manifest.precision.perception == "int8"
     assert manifest.experts.top_k == 2
+    assert manifest.experts.all_names[-1] == "shared_0"
+    assert manifest.execution.for_graph("perception").precision == "bf16"
+    assert manifest.execution.for_graph("expert_3").provider == "cpu"
+    assert [name for name, _ in manifest.graphs.items()][-1] == "shared_0"
     again = parse_manifest(manifest.to_json())
     assert again == manifest
     assert json.loads(manifest.to_json())["model_config"] == {"name": "demo"}
@@ -77,11 +85,11 @@ def test_valid_bundle_loads_and_round_trips(bundle: Path) -> None:
 
 
 def test_tampered_graph_is_detected(bundle: Path) -> None:
-    path = bundle / "decoder_step.onnx"
+    path = bundle / "expert_2.onnx"
     data = bytearray(path.read_bytes())
     data[10] ^= 0xFF
     path.write_bytes(bytes(data))
-    with pytest.raises(BundleError, match=r"checksum mismatch for the decoder_step graph"):
+    with pytest.raises(BundleError, match=r"checksum mismatch for the expert_2 graph"):
         load_bundle_manifest(bundle)
     assert load_bundle_manifest(bundle, verify=False).name == "artemis-demo"
 
@@ -125,6 +133,13 @@ def test_invalid_json_is_reported(bundle: Path) -> None:
         (lambda d: d.update(surprise=1), r"surprise: Extra inputs are not permitted"),
         (lambda d: d["graphs"]["perception"].update(file="../x.onnx"), r"plain name"),
         (lambda d: d.update(format=99), r"unsupported manifest format 99"),
+        (lambda d: d.update(format=1), r"format 1 .* no longer served; re-export"),
+        (lambda d: d["graphs"]["experts"].pop("expert_4"), r"missing \['expert_4'\]"),
+        (lambda d: d["experts"].update(shared_names=[]), r"shared_names has 0 entries"),
+        (
+            lambda d: d["execution"].update(decoder={"provider": "cpu", "precision": "bf16"}),
+            r"CPU execution provider computes in fp32 only",
+        ),
     ],
 )
 def test_malformed_manifest_names_the_field(bundle: Path, change, field: str) -> None:

@@ -13,19 +13,25 @@ from export_helpers import EXPORT_SCORES
 from onnx import numpy_helper
 
 from artemis.cli import main as artemis_main
-from artemis.core.manifest import GRAPH_IO, MANIFEST_FILE, BundleError, load_bundle_manifest
+from artemis.core.manifest import (
+    GRAPH_NAMES,
+    MANIFEST_FILE,
+    BundleError,
+    graph_io,
+    load_bundle_manifest,
+)
 from artemis.export.cli import main as export_main
 from artemis.export.cli import read_scores
 from artemis.service.runtime import PlannerRuntime
 
+EXPERT_GRAPHS = (*(f"expert_{i}" for i in range(5)), "shared_0")
+
 
 def test_bundle_layout_and_manifest(demo_bundle: Path, checkpoint_seed: int) -> None:
-    assert sorted(p.name for p in demo_bundle.iterdir()) == [
-        "decoder_step.onnx",
-        MANIFEST_FILE,
-        "perception.onnx",
-        "refinement.onnx",
-    ]
+    graphs = [*GRAPH_NAMES, *EXPERT_GRAPHS]
+    assert sorted(p.name for p in demo_bundle.iterdir()) == sorted(
+        [MANIFEST_FILE, *(f"{g}.onnx" for g in graphs)]
+    )
     manifest = load_bundle_manifest(demo_bundle)
     assert manifest.name == "artemis-demo"
     assert manifest.config["name"] == "demo"
@@ -38,6 +44,8 @@ def test_bundle_layout_and_manifest(demo_bundle: Path, checkpoint_seed: int) -> 
         "right": 2,
         "unknown": 3,
     }
+    assert manifest.experts.shared_names == ("shared_0",)
+    assert tuple(manifest.graphs.experts) == EXPERT_GRAPHS
     assert manifest.precision.perception == "fp32"
     assert manifest.provenance.seed == checkpoint_seed
     assert manifest.provenance.data == "random weights"
@@ -49,23 +57,28 @@ def test_bundle_layout_and_manifest(demo_bundle: Path, checkpoint_seed: int) -> 
     assert manifest.parity["topk_agreement"] == 1.0
 
 
-@pytest.mark.parametrize("graph", sorted(GRAPH_IO))
+@pytest.mark.parametrize("graph", [*GRAPH_NAMES, "expert_0", "shared_0"])
 def test_graphs_check_opset_and_dynamic_batch(demo_bundle: Path, graph: str) -> None:
     path = demo_bundle / f"{graph}.onnx"
     onnx.checker.check_model(str(path), full_check=True)
     model = onnx.load(str(path))
     opset = {o.domain: o.version for o in model.opset_import}[""]
     assert opset >= 18
-    spec = getattr(load_bundle_manifest(demo_bundle).graphs, graph)
-    inputs, outputs = GRAPH_IO[graph]
+    spec = dict(load_bundle_manifest(demo_bundle).graphs.items())[graph]
+    inputs, outputs = graph_io(graph)
     assert [s.name for s in spec.inputs] == list(inputs)
     assert [s.name for s in spec.outputs] == list(outputs)
     for tensor in (*spec.inputs, *spec.outputs):
         if tensor.name != "step":
             assert tensor.shape[0] == "batch", tensor
-    if graph == "decoder_step":
+    if graph == "step_encoder":
         assert spec.input("step").shape == () and spec.input("step").dtype == "int64"
-        assert spec.output("topk_indices").dtype == "int64"
+        # the filled slots and the context rows grow with the step
+        assert isinstance(spec.input("filled_queries").shape[1], str)
+        assert isinstance(spec.output("context").shape[1], str)
+    if graph.startswith(("expert_", "shared_")):
+        assert isinstance(spec.input("context").shape[1], str)
+        assert spec.output("expert_output").shape[1:] == (64,)
 
 
 def _fingerprints(model: onnx.ModelProto) -> set[tuple]:
@@ -78,29 +91,46 @@ def _fingerprints(model: onnx.ModelProto) -> set[tuple]:
     return prints
 
 
-def test_every_expert_weight_is_in_the_decoder_graph(demo_bundle: Path, demo_model) -> None:
-    """Dense dispatch keeps all experts: each parameter of each expert (private and shared)
-    is an initializer of decoder_step.onnx, as is or transposed (or, for a self-attention
-    input projection, as its q/k/v thirds)."""
-    prints = _fingerprints(onnx.load(str(demo_bundle / "decoder_step.onnx")))
+def _holds(prints: set[tuple], name: str, array: np.ndarray) -> bool:
+    """``array`` is an initializer as is or transposed (or, for a whole attention input
+    projection, as its thirds, its q part or its k/v part, each also transposed)."""
+    views = [array, array.T]
+    if name.endswith(("in_proj_weight", "in_proj_bias")) and array.shape[0] % 3 == 0:
+        d = array.shape[0] // 3
+        views += [*np.split(array, 3), array[:d], array[d:]]
+        views += [v.T for v in views[2:]]
+    return any(
+        (np.ascontiguousarray(v).shape, np.ascontiguousarray(v).tobytes()) in prints for v in views
+    )
+
+
+def test_each_expert_graph_holds_its_own_expert(demo_bundle: Path, demo_model) -> None:
+    """Sparse layout: every parameter of expert i is in expert_i.onnx (the cross-attention
+    key/value projections in bev_kv.onnx instead), and no other expert's graph has it."""
     moe = demo_model.planner.moe
-    experts = [("private", i, e) for i, e in enumerate(moe.private)]
-    experts += [("shared", i, e) for i, e in enumerate(moe.shared)]
-    assert len(experts) == 6
-    missing = []
-    for kind, index, expert in experts:
+    experts = dict(zip(EXPERT_GRAPHS, [*moe.private, *moe.shared], strict=True))
+    prints = {g: _fingerprints(onnx.load(str(demo_bundle / f"{g}.onnx"))) for g in EXPERT_GRAPHS}
+    kv_prints = _fingerprints(onnx.load(str(demo_bundle / "bev_kv.onnx")))
+    missing, shared = [], []
+    for graph, expert in experts.items():
         for name, param in expert.named_parameters():
             array = param.detach().numpy()
-            views = [array, array.T]
-            if name.endswith("in_proj_weight"):
-                views += [part for third in np.split(array, 3) for part in (third, third.T)]
-            found = any(
-                (np.ascontiguousarray(v).shape, np.ascontiguousarray(v).tobytes()) in prints
-                for v in views
-            )
-            if not found:
-                missing.append(f"{kind}.{index}.{name}")
-    assert not missing, f"expert weights absent from the graph: {missing}"
+            if "cross_attn.in_proj" in name:
+                d = array.shape[0] // 3
+                if not _holds(prints[graph], name, array[:d]):
+                    missing.append(f"{graph}: {name} (query part)")
+                if not _holds(kv_prints, name, array[d:]):
+                    missing.append(f"bev_kv: {graph}.{name} (key/value part)")
+                if _holds(prints[graph], name, array[d:]):
+                    shared.append(f"{graph} carries {name}'s key/value part (bev_kv's job)")
+                continue
+            if not _holds(prints[graph], name, array):
+                missing.append(f"{graph}: {name}")
+            if name.endswith("weight") and array.ndim == 2:
+                others = [g for g in EXPERT_GRAPHS if g != graph and _holds(prints[g], name, array)]
+                shared += [f"{graph}.{name} also in {others}"] if others else []
+    assert not missing, f"expert weights absent from their graphs: {missing}"
+    assert not shared, shared
 
 
 def test_dispatcher_routes_to_export(demo_checkpoint: Path, tmp_path: Path, capsys) -> None:

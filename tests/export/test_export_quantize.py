@@ -60,7 +60,7 @@ def test_int8_random_calibration(demo_bundle: Path, demo_model, tmp_path: Path) 
     work, runtime = _variant(demo_bundle, demo_model, tmp_path, options)
     manifest = load_bundle_manifest(work)
     assert manifest.precision.perception == "int8"
-    assert manifest.precision.decoder_step == manifest.precision.refinement == "fp32"
+    assert manifest.precision.decoder == manifest.precision.refinement == "fp32"
     assert "QDQ" in manifest.precision.method
     assert manifest.precision.calibration.startswith("random feature tensors")
     quantized = onnx.load(str(work / "perception.onnx"))

@@ -1,4 +1,4 @@
-"""Autoregressive planner: step contract, causality, sampling, ablations, torch.export."""
+"""Autoregressive planner: step contract, causality, sampling, ablations, the serving pieces."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from artemis.model.config import PlannerConfig, demo_config
-from artemis.model.planner import AutoregressivePlanner, DecoderStep
+from artemis.model.planner import AutoregressivePlanner
 
 torch.set_num_threads(1)
 
@@ -168,22 +168,51 @@ def test_bad_inputs_are_rejected_clearly() -> None:
         AutoregressivePlanner(replace(DEMO, waypoint_feedback="gru"))  # type: ignore[arg-type]
 
 
-def test_decoder_step_exports_without_graph_breaks() -> None:
-    # strict mode runs Dynamo: any graph break fails; one expert layer keeps tracing fast
-    config = replace(DEMO, expert_layers=1, d_model=32, d_ffn=64)
-    planner = _planner(config)
-    planner.set_dispatch("dense")
-    bev, status = _scene(2, config)
-    ego = planner.encode_ego(status).detach()
-    queries = planner.initial_queries(2).detach().clone()
-    mask = torch.ones(2, 5)
-    args = (bev, ego, queries, torch.tensor(2), mask, torch.zeros(2, 3))
-    # DecoderStep is the wrapper export_graphs writes decoder_step.onnx from
-    exported = torch.export.export(DecoderStep(planner), args, strict=True)
-    module = exported.module()
-    # the step index is a real input: another step and noise give the eager result
-    other = (bev, ego, queries, torch.tensor(6), mask, torch.randn(2, 3))
+def _serving_step(planner, bev, ego, queries, t: int, mask, noise):
+    """The served step from its pieces: unpadded context, router, experts on cached BEV
+    keys/values at the last row, the dense gated sum, head."""
+    from artemis.model.moe import route
+
+    step = torch.tensor(t)
+    context, logits = planner.step_context(queries[:, : t + 1], ego, step)
+    moe = planner.moe
+    routing = route(logits, mask, moe.top_k, moe.normalize)
+    out = context[:, -1].clone()
+    for expert in moe.shared:
+        out = out + expert.forward_last_row(context, *expert.bev_key_values(bev))
+    for slot in range(routing.topk_indices.shape[1]):
+        for e, expert in enumerate(moe.private):
+            gate = torch.where(routing.topk_indices[:, slot] == e, routing.gates[:, slot], 0.0)
+            out = out + gate[:, None] * expert.forward_last_row(
+                context, *expert.bev_key_values(bev)
+            )
+    mu, sigma, waypoint, stored = planner.step_head(out, noise)
+    return out, mu, sigma, waypoint, stored, routing
+
+
+def test_serving_pieces_compute_the_step() -> None:
+    """step_context (filled slots only) + experts at the last row on cached BEV keys/values
+    + step_head equal :meth:`step` at every step, for learned and forced routing."""
+    planner = _planner()
+    bev, status = _scene(3)
     with torch.no_grad():
-        for inputs in (args, other):
-            for got, want in zip(module(*inputs), planner.step(*inputs)):
-                torch.testing.assert_close(got, want)
+        ego = planner.encode_ego(status)
+        for mask in (torch.ones(3, 5), torch.eye(5)[[4, 0, 2]]):
+            queries = planner.initial_queries(3)
+            noise = torch.randn(8, 3, 3, generator=torch.Generator().manual_seed(2))
+            for t in range(8):
+                want = planner.step(bev, ego, queries, torch.tensor(t), mask, noise[t])
+                query, mu, sigma, waypoint, stored, routing = _serving_step(
+                    planner, bev, ego, queries, t, mask, noise[t]
+                )
+                torch.testing.assert_close(query, want.query, atol=1e-5, rtol=1e-5)
+                torch.testing.assert_close(mu, want.mu, atol=1e-5, rtol=1e-5)
+                torch.testing.assert_close(sigma, want.sigma, atol=1e-5, rtol=1e-5)
+                torch.testing.assert_close(waypoint, want.waypoint, atol=1e-5, rtol=1e-5)
+                torch.testing.assert_close(routing.weights, want.router_weights)
+                assert torch.equal(routing.topk_indices, want.topk_indices)
+                if t + 1 < 8:
+                    torch.testing.assert_close(
+                        stored, want.next_queries[:, t + 1], atol=1e-5, rtol=1e-5
+                    )
+                queries = want.next_queries

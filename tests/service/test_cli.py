@@ -40,12 +40,12 @@ def test_default_demo_bundle_location_is_named(tmp_path: Path) -> None:
 def test_corrupt_graph(bundle_files: BundleFiles, tmp_path: Path) -> None:
     bundle = tmp_path / "bundle"
     shutil.copytree(bundle_files.bundle, bundle)
-    with open(bundle / "decoder_step.onnx", "r+b") as handle:
+    with open(bundle / "expert_1.onnx", "r+b") as handle:
         handle.seek(100)
         handle.write(b"\x00\x01\x02")
     result = serve("--bundle", str(bundle))
     assert result.returncode == 2
-    assert "checksum mismatch" in result.stderr and "decoder_step" in result.stderr
+    assert "checksum mismatch" in result.stderr and "expert_1" in result.stderr
 
 
 def test_bad_flag_value() -> None:

@@ -1,0 +1,286 @@
+"""Serving latency over HTTP with NAVSIM-sized payloads, several servers side by side.
+
+The payload is what a NAVSIM client sends: the three front cameras of a synthetic scene
+rendered at 1920×1080 (NAVSIM's native size) as JPEG quality 90 (``--image-size`` changes
+it), and ``--points`` (default 100k) LiDAR points × 6 fields (the scene's sweep, tiled with
+jitter). Each ``--server NAME,PYTHON,BUNDLE[,VAR=VALUE...]`` is a real ``artemis serve``
+process started with that interpreter (so a baseline checkout's venv can serve its own
+bundle) on 127.0.0.1. For each server, one closed-loop client sends ``--requests``
+sequential /plan requests with proposals off, then on; then ``--clients`` concurrent clients
+(default 2 and 4) measure throughput with proposals off. Servers run one after another, and
+the whole sweep repeats ``--passes`` times, interleaved, so they share the machine's load.
+
+Reports client p50/p95, the server's own stage timings (median of ``timing_ms``), and the
+throughput, with the load average before and after, as JSON.
+
+    .venv/bin/python bench/bench_serving.py \\
+        --server sparse,.venv/bin/python,runs/bench/paper --out bench/results/serving.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import io
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+from PIL import Image
+from results_io import emit, machine
+
+ROOT = Path(__file__).resolve().parents[1]
+CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
+STAGES = ("decode", "features", "perception", "bev_kv", "decoder", "refinement", "runtime")
+
+
+@dataclass
+class Server:
+    name: str
+    python: str
+    bundle: str
+    env: dict[str, str] = field(default_factory=dict)
+
+    @classmethod
+    def parse(cls, text: str) -> Server:
+        name, python, bundle, *pairs = text.split(",")
+        env = dict(pair.split("=", 1) for pair in pairs)
+        return cls(name, python, bundle, env)
+
+
+def scene_payload(width: int, height: int, points: int, seed: int = 4) -> dict[str, Any]:
+    """Cameras and LiDAR of one synthetic frame at ``width``×``height`` (JPEG q90)."""
+    from artemis.world.navsim.scene import SceneFilter, SceneLoader
+    from artemis.world.synthetic.config import WorldConfig
+    from artemis.world.synthetic.generate import generate_split
+
+    with tempfile.TemporaryDirectory() as tmp:
+        world = WorldConfig()
+        world = replace(
+            world,
+            sensors=replace(world.sensors, image_width=width, image_height=height),
+            frames_per_log=(16, 16),
+        )
+        list(generate_split(Path(tmp), "bench", 1, seed, world))
+        loader = SceneLoader(Path(tmp), "bench", SceneFilter(num_future_frames=8))
+        scene = loader.get_scene(loader.tokens[0])
+        i = scene.current_index
+        cameras = {}
+        for name in CAMERAS:
+            buffer = io.BytesIO()
+            Image.fromarray(scene.camera_image(i, name)).save(buffer, "JPEG", quality=90)
+            cameras[name] = base64.b64encode(buffer.getvalue()).decode()
+        cloud = np.asarray(scene.lidar_points(i), dtype=np.float32).T
+    rng = np.random.default_rng(seed)
+    tiled = cloud[rng.integers(0, cloud.shape[0], points)]
+    tiled[:, :3] += rng.normal(0.0, 0.05, (points, 3)).astype(np.float32)
+    return {
+        "ego": {"velocity": [8.0, 0.0], "acceleration": [0.2, 0.0], "driving_command": "left"},
+        "cameras": cameras,
+        "lidar": {
+            "points": base64.b64encode(tiled.astype("<f4").tobytes()).decode(),
+            "num_fields": int(tiled.shape[1]),
+        },
+        "options": {"proposals": False},
+    }
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def start(server: Server) -> tuple[subprocess.Popen, str, float]:
+    port = free_port()
+    started = time.perf_counter()
+    process = subprocess.Popen(
+        [
+            server.python,
+            "-m",
+            "artemis.cli",
+            "serve",
+            "--bundle",
+            server.bundle,
+            "--port",
+            str(port),
+        ],
+        cwd=ROOT,
+        env={**os.environ, "ARTEMIS_LOG_LEVEL": "warning", **server.env},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(url + "/readyz", timeout=5).status_code == 200:
+                return process, url, time.perf_counter() - started
+        except httpx.TransportError:
+            pass
+        if process.poll() is not None:
+            raise RuntimeError(
+                f"{server.name}: exited {process.returncode}: {process.stderr.read()[-2000:]!r}"
+            )
+        time.sleep(0.2)
+    process.kill()
+    raise TimeoutError(f"{server.name} did not become ready")
+
+
+def stop(process: subprocess.Popen) -> None:
+    process.send_signal(signal.SIGTERM)
+    try:
+        process.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        process.kill()
+
+
+def sequential(url: str, body: dict[str, Any], requests: int) -> dict[str, Any]:
+    latencies, stages = [], []
+    with httpx.Client(timeout=300) as client:
+        client.post(url + "/plan", json=body).raise_for_status()  # first request off the record
+        for _ in range(requests):
+            start = time.perf_counter()
+            response = client.post(url + "/plan", json=body)
+            latencies.append((time.perf_counter() - start) * 1e3)
+            response.raise_for_status()
+            stages.append(response.json()["timing_ms"])
+    return {"latencies_ms": latencies, "timing_ms": stages}
+
+
+def concurrent(url: str, body: dict[str, Any], clients: int, requests: int) -> dict[str, Any]:
+    statuses: dict[str, int] = {}
+    lock = threading.Lock()
+
+    def client() -> None:
+        with httpx.Client(timeout=300) as session:
+            for _ in range(requests):
+                code = str(session.post(url + "/plan", json=body).status_code)
+                with lock:
+                    statuses[code] = statuses.get(code, 0) + 1
+
+    threads = [threading.Thread(target=client) for _ in range(clients)]
+    start = time.perf_counter()
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    wall = time.perf_counter() - start
+    return {
+        "clients": clients,
+        "statuses": statuses,
+        "wall_s": wall,
+        "throughput_rps": statuses.get("200", 0) / wall,
+    }
+
+
+def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    latencies = [v for run in runs for v in run["latencies_ms"]]
+    timings = [t for run in runs for t in run["timing_ms"]]
+    return {
+        "requests": len(latencies),
+        "p50_ms": round(float(np.percentile(latencies, 50)), 1),
+        "p95_ms": round(float(np.percentile(latencies, 95)), 1),
+        "hz_at_p50": round(1000.0 / float(np.percentile(latencies, 50)), 2),
+        "server_stage_median_ms": {
+            s: round(statistics.median(t.get(s, 0.0) for t in timings), 1)
+            for s in STAGES
+            if any(s in t for t in timings)
+        },
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--server", action="append", type=Server.parse, required=True)
+    parser.add_argument("--image-size", default="1920x1080")
+    parser.add_argument("--points", type=int, default=100_000)
+    parser.add_argument("--requests", type=int, default=15)
+    parser.add_argument("--clients", type=int, nargs="*", default=[2, 4])
+    parser.add_argument("--concurrent-requests", type=int, default=6)
+    parser.add_argument("--passes", type=int, default=2)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    width, height = (int(v) for v in args.image_size.split("x"))
+    body = scene_payload(width, height, args.points)
+    with_proposals = {**body, "options": {"proposals": True}}
+    machine_start = machine()
+    raw: dict[str, dict[str, Any]] = {
+        s.name: {"off": [], "on": [], "concurrency": [], "ready_s": [], "model": None}
+        for s in args.server
+    }
+    for _ in range(args.passes):
+        for server in args.server:
+            process, url, ready_s = start(server)
+            try:
+                entry = raw[server.name]
+                entry["ready_s"].append(round(ready_s, 2))
+                entry["model"] = httpx.get(url + "/model", timeout=30).json().get("serving")
+                entry["off"].append(sequential(url, body, args.requests))
+                entry["on"].append(sequential(url, with_proposals, args.requests))
+                for clients in args.clients:
+                    entry["concurrency"].append(
+                        concurrent(url, body, clients, args.concurrent_requests)
+                    )
+            finally:
+                stop(process)
+    servers = {}
+    for server in args.server:
+        entry = raw[server.name]
+        throughput = {}
+        for clients in args.clients:
+            runs = [c for c in entry["concurrency"] if c["clients"] == clients]
+            throughput[str(clients)] = {
+                "throughput_rps": round(statistics.mean(r["throughput_rps"] for r in runs), 2),
+                "statuses": {
+                    k: sum(r["statuses"].get(k, 0) for r in runs)
+                    for k in {k for r in runs for k in r["statuses"]}
+                },
+            }
+        servers[server.name] = {
+            "python": server.python,
+            "bundle": server.bundle,
+            "env": server.env,
+            "serving": entry["model"],
+            "ready_s": entry["ready_s"],
+            "proposals_off": summarise(entry["off"]),
+            "proposals_on": summarise(entry["on"]),
+            "throughput_proposals_off": throughput,
+        }
+    names = [s.name for s in args.server]
+    ratios = {
+        f"{names[0]}_over_{other}_p50": {
+            mode: round(servers[names[0]][mode]["p50_ms"] / servers[other][mode]["p50_ms"], 2)
+            for mode in ("proposals_off", "proposals_on")
+        }
+        for other in names[1:]
+    }
+    result = {
+        "benchmark": "POST /plan over HTTP, NAVSIM-sized payload, servers side by side",
+        "payload": {
+            "image_size": args.image_size,
+            "jpeg_quality": 90,
+            "points": args.points,
+            "fields": 6,
+        },
+        "machine": machine_start,
+        "requests_per_pass": args.requests,
+        "passes": args.passes,
+        "servers": servers,
+        "ratios": ratios,
+    }
+    emit(result, args.out)
+
+
+if __name__ == "__main__":
+    main()

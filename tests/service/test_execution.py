@@ -1,0 +1,111 @@
+"""Execution provider and precision per graph group: resolution, fallbacks, what is reported."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from artemis.core.manifest import ExecutionPlan, ExecutionSpec
+from artemis.service.execution import (
+    CPU_PROVIDER,
+    OPENVINO_PROVIDER,
+    ExecutionError,
+    Resolved,
+    cpu_flags,
+    cpu_has_bf16,
+    openvino_installed,
+    resolve_execution,
+    session_providers,
+)
+from artemis.service.runtime import PlannerRuntime
+
+ROOT = Path(__file__).resolve().parents[2]
+DEMO = ROOT / "bundles" / "artemis-demo"
+OV_BF16 = ExecutionSpec(provider="openvino", precision="bf16")
+PLAN = ExecutionPlan(perception=OV_BF16, decoder=ExecutionSpec(provider="openvino"))
+
+
+def test_the_plan_runs_where_the_machine_can() -> None:
+    resolved = resolve_execution(PLAN, openvino=True, bf16=True)
+    assert resolved["perception"] == Resolved("openvino", "bf16")
+    assert resolved["decoder"] == Resolved("openvino", "fp32")
+    assert resolved["refinement"] == Resolved("cpu", "fp32")
+
+
+def test_auto_falls_back_with_the_reason() -> None:
+    no_openvino = resolve_execution(PLAN, openvino=False, bf16=True)
+    assert no_openvino["perception"].provider == "cpu"
+    assert no_openvino["perception"].fallback == "onnxruntime-openvino is not installed"
+    no_bf16 = resolve_execution(PLAN, openvino=True, bf16=False)
+    assert no_bf16["perception"] == Resolved(
+        "openvino", "fp32", "this CPU has neither AMX-BF16 nor AVX512-BF16"
+    )
+    assert no_bf16["decoder"].fallback is None
+
+
+def test_explicit_requests_override_the_plan_or_fail_loudly() -> None:
+    cpu = resolve_execution(PLAN, provider="cpu", openvino=True, bf16=True)
+    assert {r.provider for r in cpu.values()} == {"cpu"}
+    assert {r.precision for r in cpu.values()} == {"fp32"}
+    everything = resolve_execution(
+        ExecutionPlan(), provider="openvino", precision="bf16", openvino=True, bf16=True
+    )
+    assert set(everything.values()) == {Resolved("openvino", "bf16")}
+    with pytest.raises(ExecutionError, match="onnxruntime-openvino is not installed"):
+        resolve_execution(PLAN, provider="openvino", openvino=False, bf16=True)
+    with pytest.raises(ExecutionError, match="neither AMX-BF16 nor AVX512-BF16"):
+        resolve_execution(PLAN, provider="openvino", precision="bf16", openvino=True, bf16=False)
+    with pytest.raises(ExecutionError, match="needs --provider openvino"):
+        resolve_execution(PLAN, provider="cpu", precision="bf16", openvino=True, bf16=True)
+    with pytest.raises(ExecutionError, match="provider 'gpu'"):
+        resolve_execution(PLAN, provider="gpu")
+
+
+def test_session_providers() -> None:
+    assert session_providers(Resolved("cpu", "fp32"), 2) == [CPU_PROVIDER]
+    (name, options), fallback = session_providers(Resolved("openvino", "bf16"), 2)
+    assert (name, fallback) == (OPENVINO_PROVIDER, CPU_PROVIDER)
+    assert options["num_of_threads"] == "2"
+    assert json.loads(options["load_config"])["CPU"]["INFERENCE_PRECISION_HINT"] == "bf16"
+
+
+def test_cpu_flags_are_read_from_cpuinfo(tmp_path: Path) -> None:
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f amx_bf16 amx_tile\n\n")
+    assert {"amx_bf16", "avx2"} <= cpu_flags(info)
+    assert cpu_has_bf16({"avx512_bf16"}) and not cpu_has_bf16({"avx512f", "avx2"})
+    assert cpu_flags(tmp_path / "missing") == set()
+
+
+@pytest.mark.skipif(openvino_installed(), reason="checks the plain onnxruntime fallback")
+def test_runtime_reports_what_really_runs() -> None:
+    runtime = PlannerRuntime(DEMO, intra_op_threads=1, plan=PLAN)
+    info = runtime.serving_info()
+    assert info["layout"] == "sparse-moe"
+    assert info["execution"]["perception"] == {
+        "provider": "cpu",
+        "precision": "fp32",
+        "fallback": "onnxruntime-openvino is not installed",
+    }
+    assert set(info["session_providers"]["expert_0"]) == {CPU_PROVIDER}
+    assert info["spinning"] is False
+
+
+def test_thread_tuning_keeps_the_fastest_and_plans_the_same() -> None:
+    runtime = PlannerRuntime(DEMO, intra_op_threads=2)
+    rng = np.random.default_rng(0)
+    camera = rng.random((1, *runtime.camera_shape), dtype=np.float32)
+    lidar = rng.random((1, *runtime.lidar_shape), dtype=np.float32)
+    status = np.zeros((1, 8), dtype=np.float32)
+    status[0, 1] = 1.0
+    before = runtime.plan(camera, lidar, status).trajectory
+    timings = runtime.tune_threads((2, 1), plans=2)
+    assert set(timings) == {"perception", "decoder", "refinement"}
+    for group, by_count in timings.items():
+        assert set(by_count) == {1, 2} and all(t > 0 for t in by_count.values())
+        assert runtime.group_threads[group] == min(by_count, key=by_count.get)
+    assert runtime.serving_info()["intra_op_threads"] == runtime.group_threads
+    np.testing.assert_allclose(runtime.plan(camera, lidar, status).trajectory, before, atol=1e-5)
