@@ -5,8 +5,10 @@ Variants of one bundle, each planning every token of a synthetic test split:
 * ``reference``: full-size JPEG decoding, every graph on onnxruntime's CPU provider in fp32
   (how the shipped model was trained and first served);
 * ``draft``: JPEGs decoded at the DCT reduction the features need (``jpeg_draft``);
-* ``draft_<plan>``: the same with an execution plan (e.g. OpenVINO bf16 perception), where
-  ``onnxruntime-openvino`` is installed.
+* ``perception_openvino_bf16``, ``all_openvino_bf16``, ``draft_perception_openvino_bf16``:
+  execution plans on OpenVINO's bf16 path, where ``onnxruntime-openvino`` is installed;
+* ``--variant NAME=BUNDLE``: another export of the same model (e.g. ``--decoder-precision
+  int8``), full-size decoding, on the CPU provider (and with OpenVINO bf16 perception).
 
 For each variant against the reference: the waypoint shift (mean and max, metres, refined
 plan), the top-k routing agreement (per step, the set of selected experts), the feature
@@ -117,6 +119,13 @@ def main() -> None:
     parser.add_argument("--image-size", default="640x360")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="NAME=BUNDLE",
+        help="another bundle of the same model (e.g. an int8 decoder export) to compare",
+    )
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     machine_start = machine()
@@ -131,21 +140,29 @@ def main() -> None:
             data = Path(tmp) / "data"
             list(generate_split(data, SPLIT, args.logs, args.seed, world, workers=args.workers))
         tokens = [t for _, t in select_tokens(data, SPLIT, NAVTEST_FILTER, None)]
-        plans = {"reference": (ExecutionPlan(), False), "draft": (ExecutionPlan(), True)}
+        cpu = ExecutionPlan()
+        plans = {"reference": (args.bundle, cpu, False), "draft": (args.bundle, cpu, True)}
         if openvino_installed():
             ov_bf16 = ExecutionSpec(provider="openvino", precision="bf16")
-            plans["draft_perception_openvino_bf16"] = (ExecutionPlan(perception=ov_bf16), True)
-            plans["draft_all_openvino_bf16"] = (
-                ExecutionPlan(perception=ov_bf16, decoder=ov_bf16, refinement=ov_bf16),
-                True,
-            )
+            perception = ExecutionPlan(perception=ov_bf16)
+            everything = ExecutionPlan(perception=ov_bf16, decoder=ov_bf16, refinement=ov_bf16)
+            plans["perception_openvino_bf16"] = (args.bundle, perception, False)
+            plans["all_openvino_bf16"] = (args.bundle, everything, False)
+            plans["draft_perception_openvino_bf16"] = (args.bundle, perception, True)
+        for item in args.variant:
+            name, _, path = item.partition("=")
+            plans[name] = (Path(path), cpu, False)
+            if openvino_installed():
+                plans[f"{name}_perception_openvino_bf16"] = (Path(path), perception, False)
         cache = Path(tmp) / "metric-cache"
         outputs, results = {}, {}
-        for name, (plan, draft) in plans.items():
-            runtime = PlannerRuntime(args.bundle, intra_op_threads=args.threads, plan=plan)
+        for name, (bundle, plan, draft) in plans.items():
+            runtime = PlannerRuntime(bundle, intra_op_threads=args.threads, plan=plan)
             outputs[name] = plan_split(runtime, data, tokens, draft)
             summary = score(data, outputs[name]["trajectories"], name, cache, args.workers)
             results[name] = {
+                "bundle": str(bundle),
+                "precision": runtime.manifest.precision.model_dump(),
                 "execution": runtime.serving_info()["execution"],
                 "jpeg_draft": draft,
                 "pdms": summary["means"]["pdms"],

@@ -28,13 +28,15 @@ from artemis.core.manifest import (
     Provenance,
 )
 from artemis.export.bundle import git_commit, write_manifest
-from artemis.export.onnx_export import DEFAULT_OPSET, ExportError, export_graphs
+from artemis.export.onnx_export import DEFAULT_OPSET, ExportError, expert_names, export_graphs
 from artemis.export.parity import FP32_TOLERANCE_M, ParityReport, check_parity, random_inputs
 from artemis.export.quantize import (
+    DECODER_INT8_METHOD,
     Features,
     QuantizationConfig,
     cache_calibration,
     convert_bf16_weights,
+    quantize_decoder_int8,
     quantize_int8,
     random_calibration,
 )
@@ -43,6 +45,8 @@ from artemis.model.config import ArtemisConfig
 from artemis.service.runtime import PlannerRuntime
 
 PrecisionName = Literal["fp32", "int8", "bf16"]
+DecoderPrecisionName = Literal["fp32", "int8"]
+DECODER_PRECISIONS: tuple[str, ...] = ("fp32", "int8")
 # The execution plan a bundle prefers (the service falls back to CPU fp32 where it cannot run
 # it). Measured on a 2-core AMX Xeon in bench/results/providers.json: OpenVINO's bf16 path
 # runs the paper perception about 5× faster than onnxruntime's CPU provider in fp32.
@@ -57,6 +61,7 @@ class ExportOptions:
     bundle whose waypoints differ by more than ``tolerance`` metres is refused."""
 
     precision: PrecisionName = "fp32"
+    decoder_precision: DecoderPrecisionName = "fp32"
     calibration_data: Path | None = None
     calibration_split: str | None = None
     quantization: QuantizationConfig = field(default_factory=QuantizationConfig)
@@ -75,6 +80,11 @@ class ExportOptions:
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision {self.precision!r}; expected one of {PRECISIONS}")
+        if self.decoder_precision not in DECODER_PRECISIONS:
+            raise ValueError(
+                f"decoder precision {self.decoder_precision!r}; expected one of "
+                f"{DECODER_PRECISIONS}"
+            )
         if (self.calibration_data is None) != (self.calibration_split is None):
             raise ValueError("--calibration-data and --split go together")
         if self.calibration_data is not None and self.precision != "int8":
@@ -174,6 +184,22 @@ def reduce_perception_precision(
     return PrecisionSpec(perception="int8", method=quant.describe_int8(), calibration=calibration)
 
 
+def reduce_decoder_precision(
+    work: Path, config: ArtemisConfig, options: ExportOptions, precision: PrecisionSpec
+) -> PrecisionSpec:
+    """Replace every expert graph in ``work`` by its int8 variant when asked."""
+    if options.decoder_precision == "fp32":
+        return precision
+    planner = config.planner
+    for name in expert_names(planner.num_private_experts, planner.num_shared_experts):
+        fp32 = work / f"{name}.fp32.onnx"
+        (work / f"{name}.onnx").rename(fp32)
+        quantize_decoder_int8(fp32, work / f"{name}.onnx")
+        fp32.unlink()
+    method = "; ".join(m for m in (precision.method, DECODER_INT8_METHOD) if m)
+    return precision.model_copy(update={"decoder": "int8", "method": method})
+
+
 def export_bundle(
     model: ArtemisModel,
     out_dir: Path,
@@ -190,6 +216,7 @@ def export_bundle(
     try:
         export_graphs(model, work, options.opset)
         precision = reduce_perception_precision(work, config, options)
+        precision = reduce_decoder_precision(work, config, options, precision)
         command_to_expert = dict(zip(DRIVING_COMMANDS, config.planner.command_experts))
         provenance = provenance or Provenance(data=options.data, commit=git_commit())
         manifest = write_manifest(
@@ -204,7 +231,7 @@ def export_bundle(
             execution=options.execution,
         )
         parity = bundle_parity(model, work, options)
-        if precision.perception == "fp32" and not parity.ok:
+        if precision.perception == precision.decoder == "fp32" and not parity.ok:
             raise ExportError(
                 f"parity check failed (tolerance {options.tolerance} m): {parity.summary()}"
             )
@@ -218,7 +245,7 @@ def export_bundle(
 
 
 def bundle_parity(model: nn.Module, bundle: Path, options: ExportOptions) -> ParityReport:
-    """Plan random inputs with the bundle (onnxruntime's CPU provider, fp32) and the model
+    """Plan random inputs with the bundle (onnxruntime's CPU provider) and the model
     (PyTorch) and compare: the gate checks the graphs, not a reduced-precision provider."""
     runtime = PlannerRuntime(bundle, intra_op_threads=1, provider="cpu")
     inputs = random_inputs(model, options.parity_batch, seed=options.parity_seed)

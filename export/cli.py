@@ -14,6 +14,7 @@ from pydantic import ValidationError
 
 from artemis.core.manifest import GRAPH_GROUPS, BundleError, ExecutionPlan
 from artemis.export.build import (
+    DECODER_PRECISIONS,
     DEFAULT_EXECUTION,
     PRECISIONS,
     ExportOptions,
@@ -36,6 +37,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint", type=Path, required=True, help="training checkpoint")
     parser.add_argument("--out", type=Path, required=True, help="bundle directory to write")
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="perception")
+    parser.add_argument(
+        "--decoder-precision",
+        choices=DECODER_PRECISIONS,
+        default="fp32",
+        help="expert graphs: int8 = dynamic int8 weights (measured in bench/results)",
+    )
     parser.add_argument(
         "--calibration-data", type=Path, help="feature cache root for int8 calibration"
     )
@@ -113,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         options = ExportOptions(
             precision=args.precision,
+            decoder_precision=args.decoder_precision,
             calibration_data=args.calibration_data,
             calibration_split=args.split,
             quantization=replace(
@@ -136,7 +144,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     manifest = result.manifest
     print(f"bundle {result.bundle} ({manifest.name} {manifest.version})")
-    print(f"precision: perception {manifest.precision.perception}")
+    print(
+        f"precision: perception {manifest.precision.perception}, "
+        f"decoder {manifest.precision.decoder}"
+    )
     print(
         f"preferred execution: {DEFAULT_EXECUTION_TEXT if not args.execution else args.execution}"
     )

@@ -1,4 +1,4 @@
-"""Reduced-precision variants of the perception graph (the part that dominates latency).
+"""Reduced-precision variants of the perception graph and of the expert graphs.
 
 * ``int8``: onnxruntime static quantization in QDQ format (S8S8, the CPU default the
   onnxruntime docs recommend; VNNI/AMX run it), per-channel weights, calibrated on feature
@@ -10,7 +10,10 @@
   back to fp32 inside the graph. onnxruntime's CPU execution provider has no bf16 kernels
   (Conv / MatMul / Add in bf16 fail to load), so compute stays fp32: the file halves, the
   numerics are those of bf16 weights, the latency is fp32's. Real bf16 compute needs the
-  OpenVINO execution provider (DESIGN.md), which this project does not install.
+  OpenVINO execution provider (``artemis serve --provider openvino``, the
+  ``serve-openvino`` extra), which runs the fp32 graph with its bf16 inference precision.
+* decoder ``int8``: dynamic quantization of the expert graphs' MatMul weights
+  (:func:`quantize_decoder_int8`).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from onnxruntime.quantization import (
     QuantFormat,
     QuantType,
     quant_pre_process,
+    quantize_dynamic,
     quantize_static,
 )
 
@@ -172,6 +176,27 @@ def quantize_int8(
                 calibrate_method=CALIBRATION_METHODS[config.calibrate_method],
                 extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
             )
+    onnx.checker.check_model(str(target), full_check=True)
+
+
+DECODER_INT8_METHOD = (
+    "onnxruntime dynamic quantization of every expert graph's MatMul weights (int8, "
+    "per-channel; activations quantized per call), the other graphs fp32"
+)
+
+
+def quantize_decoder_int8(source: Path, target: Path) -> None:
+    """Dynamic int8 quantization of one expert graph: its weights become int8 (4× fewer
+    bytes read per call, the decoder's bound at batch 1) and onnxruntime's integer MatMul
+    kernels (VNNI / AMX-INT8) run it, with activations quantized on the fly."""
+    with _quiet():
+        quantize_dynamic(
+            str(source),
+            str(target),
+            op_types_to_quantize=["MatMul"],
+            per_channel=True,
+            weight_type=QuantType.QInt8,
+        )
     onnx.checker.check_model(str(target), full_check=True)
 
 

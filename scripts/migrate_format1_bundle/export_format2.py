@@ -8,6 +8,7 @@ are set to their initial values (LayerNorm weight 1, every bias 0). Step 6 check
 Usage: ``python export_format2.py OLD_BUNDLE PLANNER.pt NEW_BUNDLE``
 """
 
+import dataclasses
 import json
 import shutil
 import sys
@@ -24,6 +25,11 @@ from artemis.model.config import ArtemisConfig
 old_dir, state_path, out = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3])
 old = json.loads((old_dir / "manifest.json").read_text())
 config = ArtemisConfig.from_dict(old["model_config"])
+# A format-1 model was trained on full-size JPEG decoding; draft decoding moves the demo
+# bundle's plans by 0.34 m on average (bench/results/serving_accuracy_demo.json), so its
+# preprocessing keeps full-size decoding.
+camera = dataclasses.replace(config.features.camera, jpeg_draft=False)
+config = config.replace(features=dataclasses.replace(config.features, camera=camera))
 model = ArtemisModel(config)
 state = torch.load(state_path)
 current = model.state_dict()

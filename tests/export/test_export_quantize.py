@@ -10,7 +10,7 @@ import onnx
 import pytest
 from onnx import TensorProto
 
-from artemis.core.manifest import Provenance, load_bundle_manifest
+from artemis.core.manifest import PrecisionSpec, Provenance, load_bundle_manifest
 from artemis.export.build import ExportOptions, reduce_perception_precision
 from artemis.export.bundle import write_manifest
 from artemis.export.parity import check_parity, random_inputs
@@ -27,6 +27,7 @@ CALIBRATION_SAMPLES = 4
 # Random-weight demo model: int8 / bf16 perception moves waypoints by millimetres; a broken
 # quantization (wrong scales, swapped inputs) moves them by metres.
 REDUCED_TOLERANCE_M = 0.1
+DRIVING = ("left", "straight", "right", "unknown")
 
 
 def _variant(
@@ -128,3 +129,38 @@ def test_random_calibration_and_config_validation(demo_model) -> None:
         QuantizationConfig(calibration_samples=0)
     with pytest.raises(ValueError, match="calibrate_method"):
         QuantizationConfig(calibrate_method="magic")
+
+
+def test_int8_decoder_quantizes_every_expert_graph(
+    demo_bundle: Path, demo_model, tmp_path: Path
+) -> None:
+    from artemis.export.build import reduce_decoder_precision
+    from artemis.export.bundle import expert_layout
+
+    work = tmp_path / "int8-decoder"
+    shutil.copytree(demo_bundle, work)
+    (work / "manifest.json").unlink()
+    options = ExportOptions(decoder_precision="int8")
+    precision = reduce_decoder_precision(work, demo_model.config, options, PrecisionSpec())
+    assert precision.decoder == "int8" and precision.perception == "fp32"
+    assert "dynamic quantization" in precision.method
+    layout = expert_layout(demo_model.config, dict(zip(DRIVING, range(4))))
+    for name in layout.all_names:
+        ops = {node.op_type for node in onnx.load(str(work / f"{name}.onnx")).graph.node}
+        assert {"MatMulInteger", "DynamicQuantizeLinear"} <= ops, name
+    step_ops = {node.op_type for node in onnx.load(str(work / "step_encoder.onnx")).graph.node}
+    assert "MatMulInteger" not in step_ops  # only the experts are quantized
+    write_manifest(
+        work,
+        demo_model.config,
+        name="artemis-demo",
+        version="0",
+        command_to_expert=dict(zip(DRIVING, range(4))),
+        precision=precision,
+        provenance=Provenance(),
+    )
+    assert load_bundle_manifest(work).precision.decoder == "int8"
+    runtime = PlannerRuntime(work, intra_op_threads=1)
+    report = check_parity(demo_model, runtime, random_inputs(demo_model, 2, seed=3), proposals=True)
+    assert report.waypoint_error < REDUCED_TOLERANCE_M, report.summary()
+    assert report.waypoint_error > 0  # really quantized
