@@ -79,6 +79,28 @@ def test_command_routing_ties_break_the_same_way(runtime: PlannerRuntime, demo_m
     np.testing.assert_allclose(result.trajectory, out["trajectory"].numpy(), atol=TOLERANCE_M)
 
 
+def test_parity_of_routed_and_sampled_runs_without_proposals(
+    runtime: PlannerRuntime, demo_model
+) -> None:
+    """Without proposals an expert can be needed by the routed rows alone: its block is a
+    strict subset of the rows (the sparse dispatch's gather path)."""
+    report = check_parity(
+        demo_model,
+        runtime,
+        random_inputs(demo_model, 2, seed=17),
+        proposals=False,
+        samples=2,
+        seed=4,
+    )
+    assert report.ok, report.summary()
+    result = runtime.plan(*random_inputs(demo_model, 2, seed=17), samples=2, seed=4)
+    # 2 samples × (1 routed + 2 sampled runs) × 8 steps on the shared expert, each row on
+    # its top-2 private experts
+    assert result.expert_rows["shared_0"] == 6 * 8
+    private = sum(v for k, v in result.expert_rows.items() if k.startswith("expert_"))
+    assert private == 6 * 8 * 2
+
+
 def test_sampled_runs_use_the_documented_noise(runtime: PlannerRuntime, demo_model) -> None:
     """Sample s of item b uses noise[:, s, b] of sample_noise(default_rng(seed), ...)."""
     camera, lidar, status = random_inputs(demo_model, 2, seed=31)
