@@ -1,4 +1,6 @@
-"""Map the top-level folders to the ``artemis.*`` import names (see DESIGN.md, "Layout")."""
+"""Map the top-level folders to the ``artemis.*`` import names (core/ -> artemis.core, ...)."""
+
+import warnings
 
 from setuptools import find_packages, setup
 
@@ -10,6 +12,11 @@ FOLDERS = {
     "export": "artemis.export",
     "service": "artemis.service",
 }
+
+# An editable install of this mapping uses setuptools' import finder, which notes that a
+# folder named like the package in the working directory may shadow it. Here the folder
+# artemis/ *is* the package (the finder adds artemis.core, ... to it), so the note is noise.
+warnings.filterwarnings("ignore", message="Editable installation", module="setuptools")
 
 packages: list[str] = []
 package_dir: dict[str, str] = {}
