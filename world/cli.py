@@ -1,4 +1,5 @@
-"""``artemis world``: generate synthetic NAVSIM-format data, or show one token of any dataset."""
+"""``artemis world``: generate synthetic NAVSIM-format data, list a split's tokens, or show one
+token of any dataset."""
 
 from __future__ import annotations
 
@@ -6,9 +7,17 @@ import argparse
 import sys
 from pathlib import Path
 
+from artemis.core.config import DRIVING_COMMANDS
+from artemis.world.navsim.scene import SceneFilter
+
 GENERATE_HELP = """Generate a synthetic split in the NAVSIM/OpenScene layout: navsim_logs/<split>/*.pkl,
 sensor_blobs/<split>/<log>/{CAM_*,MergedPointCloud}, maps/ (nuPlan gpkg). --scenes is the number
 of LOGS (each 26-36 frames at 2 Hz, i.e. ~13-23 tokens with the navtrain filter)."""
+
+
+# Scenes as `world show` and the listing cut them: navsim's 4 history + 10 future frames, a
+# window at every frame (so every token with a full window is listed).
+SHOW_FILTER = SceneFilter(num_history_frames=4, num_future_frames=10, frame_interval=1)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -38,6 +47,19 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="write logs and maps only (no camera/LiDAR files): enough for `artemis eval`",
     )
+    t = sub.add_parser(
+        "tokens",
+        help="list the tokens of a split: log, frame, command, layout",
+        description="List the scene tokens of a split that `world show` and "
+        "`artemis-client plan --scene` take (4 history + 10 future frames around each).",
+    )
+    t.add_argument("--data", required=True, type=Path, help="data root")
+    t.add_argument("--split", required=True)
+    t.add_argument(
+        "--all-frames", action="store_true", help="every frame, also those without a full window"
+    )
+    t.add_argument("--command", choices=DRIVING_COMMANDS, help="only this driving command")
+    t.add_argument("--json", action="store_true", help="JSON instead of a table")
     s = sub.add_parser("show", help="plot one token: cameras, LiDAR BEV, semantic BEV, trajectory")
     s.add_argument("token")
     s.add_argument("--data", required=True, type=Path)
@@ -73,6 +95,16 @@ def generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def tokens(args: argparse.Namespace) -> int:
+    from artemis.world.tokens import format_json, format_table, list_tokens
+
+    rows = list_tokens(args.data, args.split, None if args.all_frames else SHOW_FILTER)
+    if args.command:
+        rows = [r for r in rows if r.command == args.command]
+    print(format_json(rows) if args.json else format_table(rows))
+    return 0
+
+
 def show(args: argparse.Namespace) -> int:
     """Render the 3 front cameras, the LiDAR BEV, the semantic BEV target and the GT trajectory."""
     import matplotlib
@@ -83,18 +115,10 @@ def show(args: argparse.Namespace) -> int:
 
     from artemis.core.config import FeatureConfig
     from artemis.core.features import lidar_bev, stitch_cameras
-    from artemis.world.navsim.scene import SceneFilter, SceneLoader
+    from artemis.world.navsim.scene import SceneLoader
     from artemis.world.targets import bev_semantic_target, trajectory_target
 
-    loader = SceneLoader(
-        args.data,
-        args.split,
-        SceneFilter(num_history_frames=4, num_future_frames=10, frame_interval=1),
-    )
-    if args.token not in set(loader.tokens):
-        raise ValueError(
-            f"token {args.token} is not a scene of split {args.split!r} in {args.data}"
-        )
+    loader = SceneLoader(args.data, args.split, SHOW_FILTER)
     scene = loader.get_scene(args.token)
     cfg = FeatureConfig()
     cur = scene.current_index
@@ -150,10 +174,14 @@ def show(args: argparse.Namespace) -> int:
     return 0
 
 
+ACTIONS = {"generate": generate, "tokens": tokens, "show": show}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        return generate(args) if args.action == "generate" else show(args)
-    except (ValueError, FileNotFoundError) as exc:
+        return ACTIONS[args.action](args)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        # KeyError included: an unknown token prints its message, not its repr.
         print(f"artemis world {args.action}: {exc}", file=sys.stderr)
         return 2

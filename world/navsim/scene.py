@@ -27,6 +27,13 @@ from artemis.world.navsim.maps import NuPlanMap, load_map
 from artemis.world.navsim.pcd import read_pcd
 
 
+class UnknownTokenError(KeyError):
+    """A token that is not a scene of the split; prints as its plain message (not a repr)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
 class SensorError(ValueError):
     """A sensor file is missing, truncated or unreadable; the message names the file."""
 
@@ -291,8 +298,10 @@ class SceneLoader:
 
     def get_scene(self, token: str) -> Scene:
         if token not in self._index:
-            raise KeyError(
-                f"token {token!r} is not a scene of split {self.split!r} under {self.data_root}"
+            raise UnknownTokenError(
+                f"token {token} is not a scene of split {self.split!r} under {self.data_root} "
+                f"(list them with: artemis world tokens --data {self.data_root} "
+                f"--split {self.split})"
             )
         log, start = self._index[token]
         window = self._frames[log][start : start + self.scene_filter.num_frames]

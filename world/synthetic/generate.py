@@ -137,6 +137,20 @@ def write_all_maps(data_root: Path, registry: dict[str, Any]) -> None:
     path.write_text(json.dumps(registry, indent=1, sort_keys=True) + "\n")
 
 
+def log_layouts(data_root: Path, split: str) -> dict[str, str]:
+    """Road layout of each synthetic log of ``split``, by log name, from the root's registry
+    (recomputed from the seed, as generation drew it); empty for data of another source."""
+    entry = _registry(Path(data_root))["splits"].get(split)
+    if entry is None:
+        return {}
+    cfg = WorldConfig.from_dict(entry["config"])
+    layouts = {}
+    for index in range(entry["scenes"]):
+        spec, _ = tile_spec(split, entry["seed"], index, cfg)
+        layouts[LogIdentity(split, entry["seed"], index, spec.location).log_name] = spec.layout
+    return layouts
+
+
 def _run(args: tuple[Path, str, int, int, WorldConfig, bool]) -> dict[str, Any]:
     return generate_log(*args)
 
