@@ -86,6 +86,17 @@ class TargetConfig:
     bev_map_radius: float = 32.0
 
 
+# The BEV semantic map's classes by index, in the target (world/targets.py paints them in this
+# order) and in the perception head's output.
+BEV_CLASS_NAMES: tuple[str, ...] = (
+    "background",
+    "road",
+    "walkway",
+    "centerline",
+    "static_object",
+    "vehicle",
+    "pedestrian",
+)
 STATUS_DIM = 8  # driving command one-hot (4) + velocity (2) + acceleration (2)
 DRIVING_COMMANDS: tuple[str, ...] = ("left", "straight", "right", "unknown")
 

@@ -18,6 +18,7 @@ from artemis.service.decode import decode_cameras, decode_lidar, invalid
 from artemis.service.diagnostics import RoutingDiagnostics
 from artemis.service.features import build_features
 from artemis.service.metrics import ServiceMetrics
+from artemis.service.perception import perception_out
 from artemis.service.prepared import Prepared
 from artemis.service.schemas import (
     ModelInfo,
@@ -122,6 +123,7 @@ class Planner:
                 "decode": (decoded - start) * 1000.0,
                 "features": _ms(decoded),
             },
+            perception=options.perception,
         )
 
     def run(self, batch: list[Prepared]) -> list[PlanResponse]:
@@ -203,6 +205,9 @@ class Planner:
         samples = None
         if item.samples and result.samples is not None:
             samples = [self._poses(traj) for traj in result.samples[i]]
+        perception = None
+        if item.perception:
+            perception = perception_out(result.perception, i, self.feature_config.target)
         return PlanResponse(
             request_id=item.request_id,
             trajectory=self._poses(result.trajectory[i]),
@@ -211,6 +216,7 @@ class Planner:
             routing=routing,
             proposals=proposals,
             samples=samples,
+            perception=perception,
             driving_command=item.command,
             timing_ms={k: round(v, 3) for k, v in timings.items()},
             model=self.model_info,

@@ -22,6 +22,7 @@ class Prepared:
     admitted_at: float
     ready_at: float
     timings_ms: dict[str, float] = field(default_factory=dict)
+    perception: bool = False  # answer what the model saw; shares the runtime call either way
 
     @property
     def batch_key(self) -> tuple[bool, int] | None:

@@ -1,4 +1,4 @@
-"""Request and response models of the HTTP contract (DESIGN.md "HTTP contract").
+"""Request and response models of the HTTP contract (docs/service.md "The /plan contract").
 
 Structural checks (types, finite numbers, the driving command, option ranges) are pydantic's;
 checks that need the bundle (camera names, LiDAR size, image content) run in ``decode``.
@@ -39,6 +39,11 @@ class OptionsIn(_Strict):
     proposals: bool = Field(default=False, description="one trajectory per private expert")
     samples: int = Field(default=0, ge=0, description="stochastic trajectories to draw")
     seed: int | None = Field(default=None, ge=0, le=MAX_SEED)
+    perception: bool = Field(
+        default=False,
+        description="also answer what the model saw: its BEV semantic map (a palette PNG of "
+        "class indices) and its detected agents (boxes in the ego frame with scores)",
+    )
 
 
 class PlanRequest(_Strict):
@@ -75,6 +80,39 @@ class ModelInfo(BaseModel):
     digest: str = Field(description="sha256 of the bundle's manifest.json (it pins every graph)")
 
 
+class BevSemanticOut(BaseModel):
+    """The predicted BEV semantic map as a picture: forward up, the ego's left on the left."""
+
+    png: str = Field(
+        description="base64 PNG, 8-bit palette: each pixel's value is its class index; row 0 "
+        "is the far edge (x = x_range_m[1]), column 0 the left edge (y = y_range_m[1])"
+    )
+    classes: list[str] = Field(description="class name of each pixel value")
+    height: int = Field(description="rows (along x)")
+    width: int = Field(description="columns (along y)")
+    pixel_size_m: float
+    x_range_m: tuple[float, float] = Field(description="x of the bottom and top edges (m)")
+    y_range_m: tuple[float, float] = Field(description="y of the right and left edges (m)")
+
+
+class AgentOut(BaseModel):
+    """One detection query's box in the current ego frame (x forward, y left)."""
+
+    x: float
+    y: float
+    heading: float = Field(description="rad, counter-clockwise from x")
+    length: float
+    width: float
+    score: float = Field(description="sigmoid of the query's logit: how sure a vehicle is there")
+
+
+class PerceptionOut(BaseModel):
+    """What the model saw (``options.perception``)."""
+
+    bev_semantic: BevSemanticOut
+    agents: list[AgentOut] = Field(description="every detection query, highest score first")
+
+
 class PlanResponse(BaseModel):
     request_id: str
     trajectory: list[Pose]
@@ -83,6 +121,7 @@ class PlanResponse(BaseModel):
     routing: list[RoutingStep]
     proposals: list[Proposal] | None = None
     samples: list[list[Pose]] | None = None
+    perception: PerceptionOut | None = None
     driving_command: DrivingCommand
     timing_ms: dict[str, float]
     model: ModelInfo
