@@ -6,6 +6,9 @@ from __future__ import annotations
 import asyncio
 import json
 import pickle
+import shlex
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -171,38 +174,102 @@ def test_retries_on_503_until_served(
     assert all(isinstance(r, client_models.PlanResponse) for r in served), served
 
 
-def test_cli_plan_prints_json_and_plots(
+def _cli_plan_args(server: ServerProcess, scene_dir: Path, *extra: str) -> list[str]:
+    root = scene_dir / WORLD_SUBDIR
+    return [
+        "plan",
+        "--url",
+        server.url,
+        "--scene",
+        str(root),
+        scene_token(scene_dir),
+        "--split",
+        SCENE_SPLIT,
+        *extra,
+    ]
+
+
+def test_cli_plan_prints_a_summary_and_the_plot_path(
     server: ServerProcess, scene_dir: Path, tmp_path: Path, capsys
 ) -> None:
     out = tmp_path / "plan.png"
+    assert cli_main(_cli_plan_args(server, scene_dir, "--plot", str(out))) == 0
+    printed = capsys.readouterr().out
+    lines = printed.splitlines()
+    assert len(lines) < 20 and len(printed) < 3000, printed
+    assert lines[0].startswith("plan of artemis-demo-test") and "command" in lines[0]
+    assert sum(1 for line in lines if line.lstrip().startswith(("0.5 ", "4.0 "))) == 2
+    assert any(line.startswith("routing (top-k per step): 0.5s expert_") for line in lines)
+    assert any(line.startswith("perception: ") for line in lines), "--plot asks for perception"
+    assert lines[-1] == f"plot: {out}"
+    assert out.stat().st_size > 50_000
+    with Image.open(out) as image:
+        assert image.size[0] > 1500
+
+
+def test_cli_plan_prints_json_only_when_asked(
+    server: ServerProcess, scene_dir: Path, capsys
+) -> None:
+    assert cli_main(_cli_plan_args(server, scene_dir, "--json", "--perception")) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert len(printed["trajectory"]) == 8 and "proposals" not in printed
+    assert len(printed["perception"]["agents"]) == 30
+    assert printed["perception"]["bev_semantic"]["png"]
+
+
+def test_cli_plan_folder_matches_scene_token(
+    server: ServerProcess, scene_dir: Path, tmp_path: Path, capsys
+) -> None:
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    for name in CAMERAS:
+        (folder / f"{name.upper()}.jpg").write_bytes(
+            (scene_dir / f"{name.upper()}.jpg").read_bytes()
+        )
+    (folder / "lidar.pcd").write_bytes((scene_dir / "lidar.pcd").read_bytes())
+    ego = json.loads((scene_dir / "ego.json").read_text())
+    (folder / "scene.json").write_text(json.dumps({"ego": ego}))
+    assert cli_main(["plan", "--url", server.url, "--folder", str(folder), "--json"]) == 0
+    by_folder = json.loads(capsys.readouterr().out)
+    assert cli_main([*_cli_plan_args(server, scene_dir), "--json"]) == 0
+    by_token = json.loads(capsys.readouterr().out)
+    assert by_folder["trajectory"] == by_token["trajectory"]
+
+
+def test_cli_wrong_token_is_a_plain_message(server: ServerProcess, scene_dir: Path, capsys) -> None:
     root = scene_dir / WORLD_SUBDIR
-    code = cli_main(
-        [
-            "plan",
-            "--url",
-            server.url,
-            "--scene",
-            str(root),
-            scene_token(scene_dir),
-            "--split",
-            SCENE_SPLIT,
-            "--plot",
-            str(out),
+    args = ["plan", "--url", server.url, "--scene", str(root), "0" * 16, "--split", SCENE_SPLIT]
+    assert cli_main(args) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"artemis-client: token {'0' * 16} is not a frame of split"), err
+    assert "artemis world tokens --data" in err and "KeyError" not in err and "'token" not in err
+
+
+@pytest.mark.parametrize("mode", ["summary", "json"])
+def test_cli_output_into_a_closed_pipe_ends_quietly(
+    server: ServerProcess, scene_dir: Path, mode: str
+) -> None:
+    extra = ["--json"] if mode == "json" else []
+    command = " ".join(
+        shlex.quote(a)
+        for a in [
+            sys.executable,
+            "-m",
+            "artemis_client.cli",
+            *_cli_plan_args(server, scene_dir),
+            *extra,
         ]
     )
-    assert code == 0
-    captured = capsys.readouterr().out
-    printed = json.loads(captured)
-    assert "trajectory" in printed, captured[:800]
-    assert len(printed["trajectory"]) == 8 and len(printed["proposals"]) == 5
-    assert out.stat().st_size > 20_000
-    assert Image.open(out).size[0] > 1000
-    assert (
-        cli_main(
-            ["plan", "--url", server.url, "--scene", str(root), "0" * 16, "--split", SCENE_SPLIT]
-        )
-        == 1
+    # `true` leaves before the plan arrives, so every write meets a closed pipe (as `| head`
+    # does once it has its lines).
+    result = subprocess.run(
+        ["bash", "-c", f"{command} | true; exit ${{PIPESTATUS[0]}}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
+    assert result.returncode == 141, result.stderr
+    assert result.stderr == "", result.stderr
 
 
 def _resolve(schema: dict, spec: dict) -> dict:
@@ -226,6 +293,9 @@ def _resolve(schema: dict, spec: dict) -> dict:
         "ErrorResponse",
         "ErrorDetail",
         "HealthResponse",
+        "PerceptionOut",
+        "BevSemanticOut",
+        "AgentOut",
     ],
 )
 def test_client_models_match_the_server_openapi(server: ServerProcess, name: str) -> None:

@@ -46,9 +46,10 @@ def test_picture_puts_forward_up_and_left_on_the_left() -> None:
     assert picture.dtype == np.uint8 and picture.sum() == 11
 
 
-def test_semantic_png_round_trips_class_indices_and_geometry() -> None:
-    rng = np.random.default_rng(0)
-    grid = rng.integers(0, 7, (32, 64))
+@pytest.mark.parametrize("present", [tuple(range(7)), (0, 3), (6,)])
+def test_semantic_png_round_trips_class_indices_and_geometry(present: tuple[int, ...]) -> None:
+    # PNG writers may shrink a palette to the colours used; the indices must survive that.
+    grid = np.random.default_rng(0).choice(present, (32, 64))
     out = semantic_map(one_hot_logits(grid), TARGET)
     png = base64.b64decode(out.png)
     assert png[:8] == b"\x89PNG\r\n\x1a\n"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import io
+import json
 import pickle
 from collections.abc import Mapping
 from pathlib import Path
@@ -143,9 +144,18 @@ class PlanRequestBuilder:
         return self
 
     def options(
-        self, *, proposals: bool = False, samples: int = 0, seed: int | None = None
+        self,
+        *,
+        proposals: bool = False,
+        samples: int = 0,
+        seed: int | None = None,
+        perception: bool = False,
     ) -> PlanRequestBuilder:
-        self._options = OptionsIn(proposals=proposals, samples=samples, seed=seed)
+        """``proposals``: one plan per private expert; ``samples``/``seed``: seeded stochastic
+        plans; ``perception``: also answer the predicted BEV semantic map and agent boxes."""
+        self._options = OptionsIn(
+            proposals=proposals, samples=samples, seed=seed, perception=perception
+        )
         return self
 
     def build(self) -> PlanRequest:
@@ -169,6 +179,10 @@ def command_name(command: str | int | Any) -> DrivingCommand:
     return COMMANDS[index]
 
 
+class TokenNotFoundError(LookupError):
+    """No frame of the split has this token; the message says how to list the tokens."""
+
+
 def request_from_scene(data_root: str | Path, split: str, token: str) -> PlanRequestBuilder:
     """A builder filled from the frame ``token`` of a NAVSIM-format split on disk."""
     root = Path(data_root)
@@ -182,10 +196,39 @@ def request_from_scene(data_root: str | Path, split: str, token: str) -> PlanReq
         if frame is not None:
             break
     else:
-        raise KeyError(f"token {token} not found in split {split!r} under {root}")
+        raise TokenNotFoundError(
+            f"token {token} is not a frame of split {split!r} under {root} "
+            f"(list them with: artemis world tokens --data {root} --split {split})"
+        )
     blobs = root / "sensor_blobs" / split
     velocity, acceleration = frame["ego_dynamic_state"][:2], frame["ego_dynamic_state"][2:4]
     builder = PlanRequestBuilder().ego(velocity, acceleration, frame["driving_command"])
     for name in CAMERAS:
         builder.camera(name, blobs / frame["cams"][name.upper()]["data_path"])
     return builder.lidar(blobs / frame["lidar_path"])
+
+
+SCENE_FILE = "scene.json"
+
+
+def request_from_folder(folder: str | Path) -> PlanRequestBuilder:
+    """A builder filled from a scene folder: ``CAM_L0.jpg``, ``CAM_F0.jpg``, ``CAM_R0.jpg``,
+    ``lidar.pcd`` and ``scene.json`` with the ego state (``{"ego": {"velocity": [vx, vy],
+    "acceleration": [ax, ay], "driving_command": ...}}``), as ``examples/scene`` ships one."""
+    folder = Path(folder)
+    path = folder / SCENE_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: a scene folder needs {SCENE_FILE} with the ego state")
+    try:
+        ego = json.loads(path.read_text())["ego"]
+        builder = PlanRequestBuilder().ego(
+            ego["velocity"], ego["acceleration"], ego["driving_command"]
+        )
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: no valid ego state ({type(exc).__name__}: {exc})") from exc
+    for name in CAMERAS:
+        image = folder / f"{name.upper()}.jpg"
+        if not image.is_file():
+            raise FileNotFoundError(f"{image}: camera image of the scene folder not found")
+        builder.camera(name, image)
+    return builder.lidar(folder / "lidar.pcd")

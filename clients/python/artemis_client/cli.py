@@ -1,9 +1,13 @@
 """``artemis-client``: call a running ARTEMIS service from the shell.
 
-    artemis-client plan --url http://127.0.0.1:8000 --scene DATA_DIR TOKEN [--split test]
-    artemis-client plan --url U --cam-l0 l.jpg --cam-f0 f.jpg --cam-r0 r.jpg --lidar x.pcd \
+    artemis-client plan --url http://127.0.0.1:8000 --folder examples/scene --plot plan.png
+    artemis-client plan --url U --scene DATA_DIR TOKEN [--split test] [--perception] [--json]
+    artemis-client plan --url U --cam-l0 l.jpg --cam-f0 f.jpg --cam-r0 r.jpg --lidar x.pcd \\
         --velocity 5 0 --acceleration 0 0 --command straight [--proposals] [--plot out.png]
     artemis-client experts|model|health --url U
+
+``plan`` prints a short summary (and where the plot went); ``--json`` prints the whole answer
+as JSON instead. ``experts``, ``model`` and ``health`` print JSON.
 """
 
 from __future__ import annotations
@@ -12,11 +16,19 @@ import argparse
 import json
 import os
 import sys
+from typing import Any
 
 from artemis_client._core import RetryPolicy
-from artemis_client.builders import PlanRequestBuilder, request_from_scene
+from artemis_client.builders import (
+    PlanRequestBuilder,
+    TokenNotFoundError,
+    request_from_folder,
+    request_from_scene,
+)
 from artemis_client.client import ArtemisClient
 from artemis_client.errors import ArtemisError
+
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a writer whose reader left
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -33,37 +45,92 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--timeout", type=float, default=60.0, help="total timeout per request (s)")
         p.add_argument("--retries", type=int, default=3)
         if name == "plan":
-            p.add_argument("--scene", nargs=2, metavar=("DATA_DIR", "TOKEN"))
-            p.add_argument("--split", default="test")
-            for cam in ("l0", "f0", "r0"):
-                p.add_argument(f"--cam-{cam}", metavar="IMAGE")
-            p.add_argument("--lidar", metavar="PCD")
-            p.add_argument("--velocity", nargs=2, type=float, default=(0.0, 0.0))
-            p.add_argument("--acceleration", nargs=2, type=float, default=(0.0, 0.0))
-            p.add_argument(
-                "--command", default="straight", choices=["left", "straight", "right", "unknown"]
-            )
-            p.add_argument("--proposals", action="store_true", help="one plan per expert")
-            p.add_argument("--samples", type=int, default=0)
-            p.add_argument("--seed", type=int)
-            p.add_argument("--plot", metavar="PNG", help="draw cameras, BEV, proposals, routing")
+            _plan_arguments(p)
     return parser
+
+
+def _plan_arguments(p: argparse.ArgumentParser) -> None:
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--scene", nargs=2, metavar=("DATA_DIR", "TOKEN"))
+    source.add_argument(
+        "--folder", metavar="DIR", help="a scene folder (CAM_L0/F0/R0.jpg, lidar.pcd, scene.json)"
+    )
+    p.add_argument("--split", default="test")
+    for cam in ("l0", "f0", "r0"):
+        p.add_argument(f"--cam-{cam}", metavar="IMAGE")
+    p.add_argument("--lidar", metavar="PCD")
+    p.add_argument("--velocity", nargs=2, type=float, default=(0.0, 0.0))
+    p.add_argument("--acceleration", nargs=2, type=float, default=(0.0, 0.0))
+    p.add_argument(
+        "--command", default="straight", choices=["left", "straight", "right", "unknown"]
+    )
+    p.add_argument("--proposals", action="store_true", help="one plan per expert")
+    p.add_argument("--samples", type=int, default=0)
+    p.add_argument("--seed", type=int)
+    p.add_argument(
+        "--perception", action="store_true", help="also answer the BEV map and the agents seen"
+    )
+    p.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="draw cameras, BEV (with what the model saw), proposals, routing; "
+        "asks for proposals and perception",
+    )
+    p.add_argument("--json", action="store_true", help="print the whole answer as JSON")
 
 
 def _builder(args: argparse.Namespace) -> PlanRequestBuilder:
     if args.scene:
         builder = request_from_scene(args.scene[0], args.split, args.scene[1])
+    elif args.folder:
+        builder = request_from_folder(args.folder)
     else:
         missing = [
-            f"--{n}" for n in ("cam_l0", "cam_f0", "cam_r0", "lidar") if not getattr(args, n)
+            f"--{n.replace('_', '-')}"
+            for n in ("cam_l0", "cam_f0", "cam_r0", "lidar")
+            if not getattr(args, n)
         ]
         if missing:
-            raise SystemExit(f"artemis-client plan: give --scene DIR TOKEN or {' '.join(missing)}")
+            raise SystemExit(
+                f"artemis-client plan: give --folder DIR, --scene DIR TOKEN or {' '.join(missing)}"
+            )
         builder = PlanRequestBuilder().ego(args.velocity, args.acceleration, args.command)
         builder.cameras({"cam_l0": args.cam_l0, "cam_f0": args.cam_f0, "cam_r0": args.cam_r0})
         builder.lidar(args.lidar)
-    proposals = args.proposals or bool(args.plot)
-    return builder.options(proposals=proposals, samples=args.samples, seed=args.seed)
+    plot = bool(args.plot)
+    return builder.options(
+        proposals=args.proposals or plot,
+        samples=args.samples,
+        seed=args.seed,
+        perception=args.perception or plot,
+    )
+
+
+def _plan(client: ArtemisClient, args: argparse.Namespace) -> tuple[Any, str]:
+    """The answer (as JSON data) and its human summary."""
+    from artemis_client.summary import summarize
+
+    request = _builder(args).build()
+    response = client.plan(request)
+    text = summarize(response)
+    if args.plot:
+        from artemis_client.plot import plot_plan
+
+        text += f"\nplot: {plot_plan(request, response, args.plot)}"
+    return response.model_dump(mode="json", exclude_none=True), text
+
+
+def _write(text: str) -> int:
+    """Print to stdout; a reader that went away (``| head``) ends quietly."""
+    try:
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # Python flushes stdout again at exit; point it at /dev/null so that is silent too.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,28 +141,25 @@ def main(argv: list[str] | None = None) -> int:
         timeout_s=args.timeout,
         retry=RetryPolicy(max_retries=args.retries),
     )
+    text = None
     try:
         with client:
             if args.action == "plan":
-                request = _builder(args).build()
-                response = client.plan(request)
-                result = response.model_dump(mode="json", exclude_none=True)
-                if args.plot:
-                    from artemis_client.plot import plot_plan
-
-                    plot_plan(request, response, args.plot)
+                result, text = _plan(client, args)
             elif args.action == "experts":
                 result = client.experts().model_dump(mode="json")
             elif args.action == "model":
                 result = client.model()
             else:
                 result = client.health().model_dump(mode="json")
-    except (ArtemisError, ValueError, FileNotFoundError, KeyError) as exc:
+    except (ArtemisError, ValueError, FileNotFoundError, TokenNotFoundError) as exc:
         print(f"artemis-client: {exc}", file=sys.stderr)
         return 1
-    json.dump(result, sys.stdout, indent=2)
-    sys.stdout.write("\n")
-    return 0
+    if text is not None and not args.json:
+        return _write(text)
+    if text is not None and args.plot:
+        print(f"plot: {args.plot}", file=sys.stderr)
+    return _write(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

@@ -1,11 +1,13 @@
 """Typed mirrors of the service's request/response schema.
 
-They are kept in step with the server by ``tests/clients/test_schema_sync.py``, which compares
+They are kept in step with the server by ``tests/clients/test_client_http.py``, which compares
 every model here with the component of the same name in the server's OpenAPI document.
 """
 
 from __future__ import annotations
 
+import base64
+import io
 from typing import Any, Literal
 
 import numpy as np
@@ -33,6 +35,7 @@ class OptionsIn(_Model):
     proposals: bool = False
     samples: int = 0
     seed: int | None = None
+    perception: bool = False
 
 
 class PlanRequest(_Model):
@@ -74,6 +77,47 @@ def poses_to_array(poses: list[Pose]) -> np.ndarray:
     return np.array([[p.x, p.y, p.heading] for p in poses], dtype=np.float64).reshape(-1, 3)
 
 
+class BevSemanticOut(_Model):
+    """The predicted BEV semantic map: a palette PNG of class indices, forward up, left on the left."""
+
+    png: str
+    classes: list[str]
+    height: int
+    width: int
+    pixel_size_m: float
+    x_range_m: tuple[float, float]
+    y_range_m: tuple[float, float]
+
+    def class_map(self) -> np.ndarray:
+        """uint8 [height, width] class indices (row 0 the far edge, column 0 the left edge)."""
+        from PIL import Image
+
+        with Image.open(io.BytesIO(base64.b64decode(self.png))) as image:
+            return np.asarray(image)
+
+    def extent(self) -> tuple[float, float, float, float]:
+        """``imshow`` extent in plot coordinates (−y to the right, x up): left, right, bottom, top."""
+        return (-self.y_range_m[1], -self.y_range_m[0], self.x_range_m[0], self.x_range_m[1])
+
+
+class AgentOut(_Model):
+    x: float
+    y: float
+    heading: float
+    length: float
+    width: float
+    score: float
+
+
+class PerceptionOut(_Model):
+    bev_semantic: BevSemanticOut
+    agents: list[AgentOut]
+
+    def detections(self, min_score: float = 0.5) -> list[AgentOut]:
+        """The agents scored at least ``min_score``."""
+        return [a for a in self.agents if a.score >= min_score]
+
+
 class PlanResponse(_Model):
     request_id: str
     trajectory: list[Pose]
@@ -82,6 +126,7 @@ class PlanResponse(_Model):
     routing: list[RoutingStep]
     proposals: list[Proposal] | None = None
     samples: list[list[Pose]] | None = None
+    perception: PerceptionOut | None = None
     driving_command: DrivingCommand
     timing_ms: dict[str, float]
     model: ModelInfo
