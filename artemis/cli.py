@@ -1,6 +1,7 @@
 """The ``artemis`` command: dispatches each sub-command to the module that owns it.
 
-Sub-command modules are imported lazily, so ``artemis serve`` never imports torch.
+Sub-command modules are imported lazily, so ``artemis serve`` and ``artemis demo`` never
+import torch.
 """
 
 from __future__ import annotations
@@ -9,9 +10,10 @@ import importlib
 import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": (
-        "artemis.model.demo:main",
-        "forward pass of a config on a random scene: plan + routing",
+    "demo": ("artemis.demo:main", "the shipped bundle plans the example scene: summary + plot"),
+    "forward": (
+        "artemis.model.forward:main",
+        "PyTorch forward pass of a config with random weights: sizes, plan, routing",
     ),
     "world": ("artemis.world.cli:main", "generate / show synthetic NAVSIM-format data"),
     "cache": ("artemis.model.data.cache_cli:main", "build the training feature cache"),

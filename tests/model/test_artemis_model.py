@@ -10,7 +10,7 @@ import torch
 
 from artemis.model.artemis_model import ArtemisModel, parameter_counts
 from artemis.model.config import ArtemisConfig, demo_config, paper_config
-from artemis.model.demo import main as demo_main
+from artemis.model.forward import main as forward_main
 from artemis.model.losses import ArtemisLoss
 from artemis.model.moe import forced_route_mask
 
@@ -202,10 +202,10 @@ def test_parameter_counts_match_the_authors_for_the_paper_config() -> None:
     assert dense.active == dense.total
 
 
-def test_demo_command_prints_plan_and_routing(capsys: pytest.CaptureFixture[str]) -> None:
-    assert demo_main(["--config", "demo", "--seed", "3", "--sample"]) == 0
+def test_forward_command_prints_plan_and_routing(capsys: pytest.CaptureFixture[str]) -> None:
+    assert forward_main(["--config", "demo", "--seed", "3", "--sample"]) == 0
     text = capsys.readouterr().out
     assert "plan (ego frame)" in text and "routing per step" in text
     assert len(re.findall(r"^\s+step \d+: top-k \[\d+, \d+\]", text, flags=re.M)) == 8
     assert len(re.findall(r"^\s+expert \d+: \(", text, flags=re.M)) == 5
-    assert demo_main(["--config", "no/such/config.json"]) == 2
+    assert forward_main(["--config", "no/such/config.json"]) == 2

@@ -1,7 +1,9 @@
-"""``artemis demo``: one forward pass of a config on a random scene; prints plan and routing.
+"""``artemis forward``: one PyTorch forward pass of a config on a random scene, with random
+weights: parameter counts, CPU time, the plan and routing it produces.
 
-The weights are freshly initialised from ``--seed``: the demo
-shows the network's interfaces and the routing it produces, not a trained driving policy.
+The weights are freshly initialised from ``--seed``: this shows the network's interfaces and
+sizes (``--config paper`` for the paper's), not a driving policy; ``artemis demo`` plans a real
+scene with the trained demo bundle.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ def random_scene(
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="artemis demo", description=__doc__)
+    parser = argparse.ArgumentParser(prog="artemis forward", description=__doc__)
     parser.add_argument("--config", default="demo", help="demo | paper | path to a JSON config")
     parser.add_argument("--seed", type=int, default=0, help="seed of weights, scene and noise")
     parser.add_argument("--command", default="straight", choices=DRIVING_COMMANDS)
@@ -52,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = resolve_config(args.config)
     except (FileNotFoundError, ValueError) as exc:
-        print(f"artemis demo: {exc}")
+        print(f"artemis forward: {exc}")
         return 2
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -67,7 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     elapsed_ms = 1000.0 * (time.perf_counter() - start)
     counts = parameter_counts(model)
     interval = config.features.trajectory.interval_s
-    print(f"ARTEMIS demo: config {config.name!r}, seed {args.seed}, command {args.command!r}")
+    print(
+        f"ARTEMIS forward pass (random weights): config {config.name!r}, seed {args.seed}, command {args.command!r}"
+    )
     print(
         f"parameters: {counts.total / 1e6:.2f}M total, {counts.active / 1e6:.2f}M active "
         f"per step ({counts.per_expert / 1e6:.2f}M per expert)"
