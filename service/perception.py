@@ -28,6 +28,7 @@ PALETTE: tuple[tuple[int, int, int], ...] = (
     (40, 110, 220),  # vehicle
     (220, 60, 160),  # pedestrian
 )
+LENGTH_DECIMALS, ANGLE_DECIMALS, SCORE_DECIMALS = 3, 4, 4
 
 
 def class_picture(logits: np.ndarray) -> np.ndarray:
@@ -67,19 +68,24 @@ def semantic_map(logits: np.ndarray, target: TargetConfig) -> BevSemanticOut:
     )
 
 
+def _rounded(value: float, decimals: int) -> float:
+    return round(float(value), decimals) + 0.0  # + 0.0: no "-0.0" in the answer
+
+
 def agent_boxes(states: np.ndarray, logits: np.ndarray) -> list[AgentOut]:
-    """Boxes of states [A, 5] (x, y, heading, length, width) with sigmoid scores, best first."""
+    """Boxes of states [A, 5] (x, y, heading, length, width) with sigmoid scores, best first;
+    rounded to what a box means (1 mm, 1e-4 rad, scores to 1e-4) to keep the answer small."""
     scores = 1.0 / (1.0 + np.exp(-np.asarray(logits, dtype=np.float64)))
     order = np.argsort(-scores, kind="stable")
     boxes = np.asarray(states, dtype=np.float64)
     return [
         AgentOut(
-            x=boxes[a, 0],
-            y=boxes[a, 1],
-            heading=boxes[a, 2],
-            length=boxes[a, 3],
-            width=boxes[a, 4],
-            score=scores[a],
+            x=_rounded(boxes[a, 0], LENGTH_DECIMALS),
+            y=_rounded(boxes[a, 1], LENGTH_DECIMALS),
+            heading=_rounded(boxes[a, 2], ANGLE_DECIMALS),
+            length=_rounded(boxes[a, 3], LENGTH_DECIMALS),
+            width=_rounded(boxes[a, 4], LENGTH_DECIMALS),
+            score=_rounded(scores[a], SCORE_DECIMALS),
         )
         for a in order
     ]

@@ -96,7 +96,8 @@ class BevSemanticOut(BaseModel):
 
 
 class AgentOut(BaseModel):
-    """One detection query's box in the current ego frame (x forward, y left)."""
+    """One detection query's box in the current ego frame (x forward, y left); lengths to
+    1 mm, the heading and the score to 1e-4."""
 
     x: float
     y: float

@@ -54,8 +54,9 @@ def test_perception_is_what_the_runtime_saw(
     order = np.argsort(-scores, kind="stable")
     assert len(agents) == len(order)
     got = np.array([[a[k] for k in ("x", "y", "heading", "length", "width")] for a in agents])
-    np.testing.assert_allclose(got, offline.perception["agent_states"][0][order], atol=1e-6)
-    np.testing.assert_allclose([a["score"] for a in agents], scores[order], atol=1e-9)
+    # Rounded to 1 mm and 1e-4 rad / score in the answer.
+    np.testing.assert_allclose(got, offline.perception["agent_states"][0][order], atol=6e-4)
+    np.testing.assert_allclose([a["score"] for a in agents], scores[order], atol=6e-5)
 
 
 def test_perception_only_when_asked(server: ServerProcess, scene_dir: Path) -> None:

@@ -78,6 +78,16 @@ def test_agents_are_scored_by_sigmoid_and_sorted() -> None:
     assert [round(b.score, 4) for b in boxes] == [0.9526, 0.5, 0.1192]
     first = boxes[0]
     assert (first.x, first.y, first.heading, first.length, first.width) == (10, -3, -1.0, 5.0, 2.1)
+    precise = agent_boxes(np.array([[1.23456, -0.00049, 0.123456, 4.56789, 1.98765]]), [0.3])
+    assert str(precise[0].y) == "0.0"
+    assert precise[0].model_dump() == {
+        "x": 1.235,
+        "y": 0.0,
+        "heading": 0.1235,
+        "length": 4.568,
+        "width": 1.988,
+        "score": 0.5744,
+    }
 
 
 def test_perception_out_picks_the_sample() -> None:
