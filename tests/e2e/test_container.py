@@ -1,90 +1,163 @@
 """Build the Docker image with docker or podman, run it, plan through it, health-check it, stop it.
 
-Skips, with the reason, only where neither engine can run containers.
+The engine is the first of docker and podman that can really run a container here (probed by
+running a trivial one on the image's base); where none can, the tests skip with each engine's
+reason, so they fail only on a defect of the image. Each run builds its own tag and removes
+its containers and image afterwards.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import socket
 import subprocess
 import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 
-from artemis_client import ArtemisClient, PlanRequestBuilder
+from artemis.demo import plan_scene
+from artemis_client import ArtemisClient, request_from_folder
 
 ROOT = Path(__file__).resolve().parents[2]
-IMAGE = "localhost/artemis-planner:test"
+EXAMPLE = ROOT / "examples" / "scene"
+MAX_ADDED_MB = 150.0  # the image may weigh at most its base + this (MB = 10^6 bytes)
+MAX_READY_S = 3.0  # from the started container to /readyz 200
+HOST_ATOL = 1e-3  # the image's onnxruntime may be another build than the host's
 pytestmark = pytest.mark.container
-
-
-def _engine() -> tuple[str, list[str]] | None:
-    """The engine that can run containers here, with its extra build flags."""
-    for name, build_flags in (
-        ("docker", []),
-        ("podman", ["--network", "host", "--format", "docker", "--pull=never"]),
-    ):
-        exe = shutil.which(name)
-        if exe and subprocess.run([exe, "info"], capture_output=True, timeout=60).returncode == 0:
-            return exe, build_flags
-    return None
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def _run(*args: str, timeout: float = 900) -> subprocess.CompletedProcess[str]:
     return subprocess.run(list(args), capture_output=True, text=True, timeout=timeout)
 
 
+def base_image() -> str:
+    """The runtime stage's base (the last ``FROM``), fully qualified."""
+    froms = re.findall(r"^FROM\s+(\S+)", (ROOT / "Dockerfile").read_text(), flags=re.M)
+    name = froms[-1]
+    first = name.split("/")[0]
+    if "/" not in name:
+        return f"docker.io/library/{name}"
+    return name if "." in first or ":" in first else f"docker.io/{name}"
+
+
+@dataclass
+class Engine:
+    exe: str
+    build_flags: list[str]
+    containers: list[str] = field(default_factory=list)
+
+    @property
+    def name(self) -> str:
+        return Path(self.exe).name
+
+    def __call__(self, *args: str, timeout: float = 900) -> subprocess.CompletedProcess[str]:
+        return _run(self.exe, *args, timeout=timeout)
+
+    def size(self, image: str) -> int:
+        return int(self("image", "inspect", "--format", "{{.Size}}", image).stdout.strip())
+
+
+ENGINES = {
+    "docker": [],
+    # --layers=false: no cached intermediate images left behind; --network host for pip.
+    "podman": ["--layers=false", "--network", "host", "--format", "docker", "--pull=never"],
+}
+
+
+def probe(exe: str, base: str) -> str | None:
+    """None if ``exe`` runs a container of ``base`` here, else why not."""
+    try:
+        info = _run(exe, "info", timeout=60)
+        if info.returncode != 0:
+            return f"`{Path(exe).name} info` failed: {(info.stderr or info.stdout).strip()[-300:]}"
+        ran = _run(exe, "run", "--rm", base, "true", timeout=600)
+    except subprocess.TimeoutExpired as exc:
+        return f"timed out: {exc}"
+    if ran.returncode != 0:
+        return f"cannot run {base}: {(ran.stderr or ran.stdout).strip()[-300:]}"
+    return None
+
+
 @pytest.fixture(scope="module")
-def engine() -> tuple[str, list[str]]:
-    found = _engine()
-    if found is None:
-        pytest.skip("neither docker nor podman can run containers on this machine")
+def engine() -> Iterator[Engine]:
+    base, reasons = base_image(), []
+    for name, flags in ENGINES.items():
+        exe = shutil.which(name)
+        if exe is None:
+            reasons.append(f"{name}: not installed")
+            continue
+        why = probe(exe, base)
+        if why is None:
+            found = Engine(exe, flags)
+            try:
+                yield found
+            finally:
+                for container in found.containers:
+                    found("rm", "-f", container, timeout=120)
+            return
+        reasons.append(f"{name}: {why}")
+    pytest.skip("no container engine can run a container here — " + "; ".join(reasons))
+
+
+@pytest.fixture(scope="module")
+def image(engine: Engine) -> Iterator[str]:
     if not (ROOT / "bundles" / "artemis-demo" / "manifest.json").is_file():
         pytest.fail("bundles/artemis-demo is missing: the image bakes the demo bundle in")
-    return found
+    tag = f"localhost/artemis-planner:test-{uuid.uuid4().hex[:12]}"
+    try:
+        built = engine("build", *engine.build_flags, "-t", tag, str(ROOT), timeout=1500)
+        assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
+        yield tag
+    finally:
+        engine("rmi", "-f", tag, timeout=300)
 
 
-@pytest.fixture(scope="module")
-def image(engine: tuple[str, list[str]]) -> str:
-    exe, flags = engine
-    built = _run(exe, "build", *flags, "-t", IMAGE, str(ROOT), timeout=1500)
-    assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
-    return IMAGE
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
 
 
-def test_image_has_no_torch(engine: tuple[str, list[str]], image: str) -> None:
-    exe, _ = engine
-    probe = _run(
-        exe,
-        "run",
-        "--rm",
-        image,
-        "python",
-        "-c",
-        "import importlib.util as u; print(u.find_spec('torch') is None)",
-        timeout=120,
-    )
-    assert probe.returncode == 0, probe.stderr
-    assert probe.stdout.strip() == "True"
-    user = _run(exe, "run", "--rm", image, "id", "-u", timeout=120)
+def test_image_size_is_within_budget(engine: Engine, image: str) -> None:
+    base = engine.size(base_image())
+    added_mb = (engine.size(image) - base) / 1e6
+    print(f"\nimage {image}: base {base / 1e6:.0f} MB + {added_mb:.1f} MB")
+    assert added_mb <= MAX_ADDED_MB, f"the image adds {added_mb:.1f} MB to its base"
+
+
+def test_image_has_no_torch_and_runs_as_non_root(engine: Engine, image: str) -> None:
+    probe_torch = "import importlib.util as u; print(u.find_spec('torch') is None)"
+    ran = engine("run", "--rm", image, "python", "-c", probe_torch, timeout=120)
+    assert ran.returncode == 0, ran.stderr
+    assert ran.stdout.strip() == "True"
+    user = engine("run", "--rm", image, "id", "-u", timeout=120)
     assert user.stdout.strip() not in {"", "0"}, "the image must run as a non-root user"
 
 
-def test_container_serves_plan_and_stops_cleanly(engine: tuple[str, list[str]], image: str) -> None:
-    exe, _ = engine
-    port = _free_port()
-    started = _run(
-        exe,
+def wait_ready(url: str, timeout_s: float) -> float:
+    """Seconds until ``/readyz`` answers 200."""
+    start = time.perf_counter()
+    while time.perf_counter() - start < timeout_s:
+        try:
+            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
+                return time.perf_counter() - start
+        except httpx.TransportError:
+            pass
+        time.sleep(0.02)
+    raise TimeoutError(f"{url} not ready after {timeout_s} s")
+
+
+def test_container_serves_like_the_host_and_stops_cleanly(engine: Engine, image: str) -> None:
+    port = free_port()
+    started = engine(
         "run",
         "-d",
         "--network",
@@ -97,43 +170,34 @@ def test_container_serves_plan_and_stops_cleanly(engine: tuple[str, list[str]], 
         timeout=120,
     )
     assert started.returncode == 0, started.stderr
-    container = started.stdout.strip()
-    try:
-        with ArtemisClient(f"http://127.0.0.1:{port}", timeout_s=60) as client:
-            assert client.ready(wait=120)
-            rng = np.random.default_rng(0)
-            builder = PlanRequestBuilder().ego((6.0, 0.0), (0.0, 0.0), "straight")
-            for cam in ("cam_l0", "cam_f0", "cam_r0"):
-                builder.camera(cam, rng.integers(0, 255, (270, 480, 3), dtype=np.uint8))
-            points = np.concatenate(
-                [
-                    rng.uniform(-30, 30, (4000, 2)),
-                    rng.uniform(-1, 3, (4000, 1)),
-                    np.zeros((4000, 3)),
-                ],
-                axis=1,
-            )
-            plan = client.plan(builder.lidar(points).options(proposals=True).build())
-            assert len(plan.trajectory) == 8
-            assert np.isfinite(plan.trajectory_array()).all()
-            assert plan.proposals is not None and len(plan.proposals) == len(
-                plan.routing[0].weights
-            )
-        if Path(exe).name == "podman":
-            health = _run(exe, "healthcheck", "run", container, timeout=60)
-            assert health.returncode == 0, health.stdout + health.stderr
-        else:
-            for _ in range(60):
-                state = json.loads(_run(exe, "inspect", container).stdout)[0]["State"]
-                if state.get("Health", {}).get("Status") == "healthy":
-                    break
-                time.sleep(1)
-            assert state["Health"]["Status"] == "healthy"
-        stopped = _run(exe, "stop", "-t", "30", container, timeout=90)
-        assert stopped.returncode == 0, stopped.stderr
-        code = _run(exe, "inspect", "--format", "{{.State.ExitCode}}", container).stdout.strip()
-        assert code == "0", f"SIGTERM must end the server cleanly, exit code {code}"
-    finally:
-        _run(exe, "rm", "-f", container, timeout=60)
-    size = _run(exe, "image", "inspect", "--format", "{{.Size}}", image).stdout.strip()
-    print(f"\nimage {image}: {int(size) / 2**20:.0f} MiB")
+    container = started.stdout.strip().splitlines()[-1]
+    engine.containers.append(container)
+    url = f"http://127.0.0.1:{port}"
+    ready_s = wait_ready(url, 120)
+    print(f"\ncontainer ready {ready_s:.2f} s after it started")
+    assert ready_s <= MAX_READY_S, f"start-up to ready took {ready_s:.2f} s"
+
+    request = request_from_folder(EXAMPLE).options(proposals=True, perception=True)
+    with ArtemisClient(url, timeout_s=60) as client:
+        plan = client.plan(request)
+    _, host = plan_scene(ROOT / "bundles" / "artemis-demo", EXAMPLE, threads=1)
+    np.testing.assert_allclose(plan.trajectory_array(), host.trajectory_array(), atol=HOST_ATOL)
+    assert len(plan.proposals) == len(plan.routing[0].weights) == 5
+    assert plan.perception is not None
+    assert plan.perception.bev_semantic.class_map().shape == (32, 64)
+
+    if engine.name == "podman":  # no systemd timers here: run the check ourselves
+        health = engine("healthcheck", "run", container, timeout=60)
+        assert health.returncode == 0, health.stdout + health.stderr
+    else:
+        state: dict = {}
+        for _ in range(60):
+            state = json.loads(engine("inspect", container).stdout)[0]["State"]
+            if state.get("Health", {}).get("Status") == "healthy":
+                break
+            time.sleep(1)
+        assert state["Health"]["Status"] == "healthy", state.get("Health")
+    stopped = engine("stop", "-t", "30", container, timeout=90)
+    assert stopped.returncode == 0, stopped.stderr
+    code = engine("inspect", "--format", "{{.State.ExitCode}}", container).stdout.strip()
+    assert code == "0", f"SIGTERM must end the server cleanly, exit code {code}"
