@@ -45,8 +45,8 @@ def write_scene(out: Path) -> dict:
         human = trajectory_target(scene, FeatureConfig())
         info = {
             "ego": {
-                "velocity": [round(float(v), 4) for v in velocity],
-                "acceleration": [round(float(a), 4) for a in acceleration],
+                "velocity": [float(v) for v in velocity],  # as logged: the same request
+                "acceleration": [float(a) for a in acceleration],  # as --scene TOKEN sends
                 "driving_command": DRIVING_COMMANDS[int(np.argmax(command))],
             },
             "human_trajectory": np.round(human.astype(np.float64), 4).tolist(),
