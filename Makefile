@@ -15,6 +15,7 @@ HOST ?= 127.0.0.1
 PORT ?= 8000
 # pip's own output stays, minus progress bars; our packages build without warnings.
 PIP_QUIET ?= -q
+TORCH_INDEX ?=
 
 .PHONY: install install-serve demo serve test lint format clean demo-bundle bench-dispatch \
 	bench-perception
@@ -22,9 +23,10 @@ PIP_QUIET ?= -q
 $(STAMP): pyproject.toml setup.py clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install $(PIP_QUIET) --upgrade pip
-	# torch first, pinned. Here it is the CPU build on local disk; from PyPI on a normal
-	# machine, add --index-url https://download.pytorch.org/whl/cpu for the CPU build.
-	$(BIN)/python -m pip install $(PIP_QUIET) torch==2.13.0
+	# torch first, pinned. Here it is the CPU build on local disk. PyPI's Linux torch is the
+	# CUDA build: TORCH_INDEX=https://download.pytorch.org/whl/cpu takes the CPU build instead.
+	$(BIN)/python -m pip install $(PIP_QUIET) torch==2.13.0 \
+		$(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 	$(BIN)/python -m pip install $(PIP_QUIET) -e '.[dev]' -e 'clients/python[plot]'
 	touch $(STAMP)
 

@@ -48,7 +48,7 @@ def test_demo_plans_the_example_scene_without_torch(tmp_path: Path) -> None:
     assert error, text
     assert float(error.group(1)) < MAX_MEAN_ERROR_M, text
     assert "expert proposals, final (x, y): expert_0" in text
-    assert re.search(r"^perception: \d+ agents", text, flags=re.M), text
+    assert re.search(r"^perception: \d+ agents? with score", text, flags=re.M), text
     assert text.rstrip().endswith(f"plot: {out}")
     with Image.open(out) as image:
         assert image.size[0] >= 1500 and image.size[1] >= 1000

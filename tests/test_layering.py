@@ -1,4 +1,5 @@
-"""The layering of DESIGN.md: core and service never import torch, the model or the exporter."""
+"""The layering of the README's folder table: core, world and service never import torch, the
+model or the exporter."""
 
 from __future__ import annotations
 

@@ -44,7 +44,8 @@ def summarize(plan: PlanResponse, reference: np.ndarray | None = None) -> str:
         seen = plan.perception.detections(DETECTION_SCORE)
         sem = plan.perception.bev_semantic
         lines.append(
-            f"perception: {len(seen)} agents with score ≥ {DETECTION_SCORE} "
+            f"perception: {len(seen)} agent{'' if len(seen) == 1 else 's'} with score ≥ "
+            f"{DETECTION_SCORE} "
             f"(of {len(plan.perception.agents)} queries); BEV map {sem.height}×{sem.width} "
             f"at {sem.pixel_size_m:g} m{_class_shares(plan)}"
         )
