@@ -3,7 +3,7 @@
 These dataclasses are the single source of truth for how sensors become feature arrays and
 how targets are laid out; the model config embeds them and the bundle manifest records them,
 so the service builds features with exactly the parameters the model was trained with.
-Defaults follow NAVSIM's Transfuser (reference/navsim.md §3).
+Defaults follow NAVSIM's Transfuser (NAVSIM devkit ``agents/transfuser``).
 """
 
 from __future__ import annotations

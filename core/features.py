@@ -1,4 +1,4 @@
-"""Sensor payload → model input arrays, as NAVSIM's Transfuser builds them (reference/navsim.md §3).
+"""Sensor payload → model input arrays, as NAVSIM's Transfuser builds them (NAVSIM devkit ``agents/transfuser``).
 
 Torch-free and shared by the feature cache (training) and the service (serving), so both see
 identical inputs. Everything is vectorised numpy.

@@ -1,4 +1,4 @@
-"""The perception module of ARTEMIS: NAVSIM's Transfuser (paper §III-A, reference/navsim.md §3).
+"""The perception module of ARTEMIS: NAVSIM's Transfuser (paper §III-A; NAVSIM devkit ``agents/transfuser``).
 
 Two ResNets (camera, LiDAR BEV) are fused after each of their 4 stages by a small GPT over
 average-pooled tokens of both branches; the fused LiDAR-branch map (512×8×8 in the paper

@@ -1,7 +1,7 @@
 """How many CPUs this process may really use: affinity mask and cgroup (v1/v2) CPU quota.
 
-onnxruntime sizes its pool from the host's cores and ignores container quotas
-(reference/serving.md §2), so the service sizes it from this number instead.
+onnxruntime sizes its pool from the host's cores and ignores container quotas,
+so the service sizes it from this number instead.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Prometheus metrics of one service instance (own registry, so app instances never clash).
 
-Names follow the serving systems of reference/serving.md §1: request counts by route and
+Names follow common serving systems (Triton, TorchServe, BentoML): request counts by route and
 status, latency histograms per request and per pipeline stage, queue depth and in-flight
 gauges, refused requests, micro-batch sizes and expert activations.
 """

@@ -15,5 +15,5 @@ FIXTURES = Path(__file__).resolve().parent / "fixtures"
 
 @pytest.fixture(scope="session")
 def navsim_micro() -> Path:
-    """The navsim-micro dataset (copied from shared/fixtures) with the devkit's official scores."""
+    """The navsim-micro dataset (a micro split) with the devkit's official scores."""
     return FIXTURES / "navsim-micro"

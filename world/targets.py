@@ -1,4 +1,4 @@
-"""Training targets of a scene, as NAVSIM's Transfuser builds them (reference/navsim.md §3).
+"""Training targets of a scene, as NAVSIM's Transfuser builds them (NAVSIM devkit ``agents/transfuser``).
 
 - ``trajectory_target``: the next poses at the configured interval, local to the current frame.
 - ``agent_targets``: the nearest vehicles inside the ±range square (x, y, heading, length, width).

@@ -1,6 +1,6 @@
 """OpenScene/NAVSIM log pickles: ``navsim_logs/<split>/<log>.pkl``, a list of 2 Hz frame dicts.
 
-``load_log`` validates the keys and shapes navsim reads (reference/navsim.md §1) and converts
+``load_log`` validates the keys and shapes navsim reads (its ``SceneLoader``) and converts
 the numeric entries to numpy arrays, so later code can trust them. A missing, truncated or
 malformed file raises :class:`LogError` naming the file and, where it applies, the frame and key.
 """

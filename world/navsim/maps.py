@@ -4,7 +4,7 @@ Each vector layer becomes a list of :class:`MapObject` (feature id as str, shape
 the other columns as properties; NULL/NaN → None). Lanes and lane connectors are assembled as
 the devkit's map objects (polygon, baseline, predecessors/successors, roadblock id), and every
 layer has a lazily built STRtree for proximity queries. Layers are loaded on first use, so a
-city map costs only what a caller touches. Schema: reference/nuplan-maps.md.
+city map costs only what a caller touches. Schema: nuplan-devkit's ``nuplan_map.py``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Every constant of the scorer, the simulation and PDM-Closed (reference/navsim.md §4-§5)."""
+"""Every constant of the scorer, the simulation and PDM-Closed (NAVSIM devkit ``evaluate/pdm_score.py``, ``pdm_scorer.py``, PDM-Closed)."""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ class ComfortConfig:
 
 
 # navsim v1.1 (PDMS): SG windows span the whole 41-state signal, rear-axle accelerations
-# (reference/navsim.md §4.2); the yaw windows stay 5 in both versions.
+# (navsim ``pdm_comfort_metrics.py``); the yaw windows stay 5 in both versions.
 PDMS_V1_COMFORT = ComfortConfig(accel_window=None, jerk_window=None, shift_to_center=False)
 
 

@@ -1,6 +1,6 @@
 """OpenScene's driving-command rule and the configured share of disagreeing commands.
 
-Rule ([OS] helpers/driving_command.py, reference/navsim.md §1): the target point 20 m ahead on
+Rule ([OS] helpers/driving_command.py): the target point 20 m ahead on
 the route centreline, in the current ego frame, gives *left* if its lateral offset is ≥ 2 m,
 *right* if ≤ −2 m, else *straight*; *unknown* without a route. The route centreline here is the
 path the expert drives (lane changes included, so a lane change reads as left/right like a

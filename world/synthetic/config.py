@@ -12,7 +12,7 @@ from typing import Any
 
 from artemis.core.config import dataclass_from_dict
 
-# nuPlan locations, their map versions (reference/nuplan-maps.md §2), UTM EPSG and the local
+# nuPlan locations, their map versions (nuplan-maps-v1.0.json), UTM EPSG and the local
 # origin (metres) where synthetic tiles are laid out.
 LOCATIONS: dict[str, dict[str, Any]] = {
     "us-nv-las-vegas-strip": {

@@ -1,4 +1,4 @@
-"""nuPlan ``map.gpkg`` writer (pyogrio) following reference/nuplan-maps.md's checklist.
+"""nuPlan ``map.gpkg`` writer (pyogrio) with the layers, columns and CRS nuplan-devkit's map API reads.
 
 Every location gets a gpkg (the devkit opens all four) with every vector layer the devkit
 reads, stored directly in the location's UTM EPSG (``to_crs`` is then a no-op), a ``meta``

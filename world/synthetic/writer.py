@@ -1,6 +1,6 @@
 """Turn a simulated log into OpenScene frame dicts, camera JPEGs and LiDAR PCDs on disk.
 
-Keys, types and shapes mirror tests/fixtures/navsim-micro (and reference/navsim.md §1), plus
+Keys, types and shapes mirror tests/fixtures/navsim-micro (the OpenScene log pickles NAVSIM reads), plus
 the 4×4 ``ego2global``/``lidar2ego``/``lidar2global``. Only ``SensorConfig.rendered_cameras``
 get image files; the other cameras carry their calibration and the path a file would have.
 Tokens and names are hashes of the split, seed and indices, so they are reproducible and
