@@ -12,14 +12,13 @@ JSON to ``bench/results/perception.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
-from http_server import ROOT, latency_summary, load_average, machine, running
+from http_server import ROOT, latency_summary, load_average, machine, running, write_report
 
 from artemis.service.perception import perception_out
 from artemis.service.runtime import PlannerRuntime
@@ -99,9 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             "encode_one_sample_ms": encode_cost_ms(200),
         },
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    print(json.dumps(report["added"]), f"-> {args.out}")
+    write_report(report, args.out, "added")
     return 0
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import sys
 import threading
 import time
@@ -22,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from http_server import ROOT, latency_summary, load_average, machine, running
+from http_server import ROOT, latency_summary, load_average, machine, running, write_report
 
 from artemis_client import request_from_folder
 
@@ -119,9 +118,7 @@ def main(argv: list[str] | None = None) -> int:
             ),
         },
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
-    print(json.dumps(report["standard_over_plain"]), f"-> {args.out}")
+    write_report(report, args.out, "standard_over_plain")
     return 0
 
 

@@ -3,6 +3,7 @@ stop it; latency percentiles; the machine's state (a shared 2-core machine: load
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import signal
@@ -84,3 +85,10 @@ def latency_summary(latencies_ms: list[float]) -> dict[str, float]:
         "p95": round(float(np.percentile(values, 95)), 2),
         "mean": round(float(values.mean()), 2),
     }
+
+
+def write_report(report: dict, out: Path, headline: str) -> None:
+    """Write the JSON result; print its ``headline`` entry and where it went."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    print(json.dumps(report[headline]), f"-> {out}")
