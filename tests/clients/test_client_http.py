@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import pickle
+import re
 import shlex
 import subprocess
 import sys
@@ -199,7 +200,11 @@ def test_cli_plan_prints_a_summary_and_the_plot_path(
     assert len(lines) < 20 and len(printed) < 3000, printed
     assert lines[0].startswith("plan of artemis-demo-test") and "command" in lines[0]
     assert sum(1 for line in lines if line.lstrip().startswith(("0.5 ", "4.0 "))) == 2
-    assert any(line.startswith("routing (top-k per step): 0.5s expert_") for line in lines)
+    routing = next(line for line in lines if line.startswith("routing (top-2 per step): "))
+    assert re.fullmatch(
+        r"routing \(top-2 per step\): (expert_\d\+expert_\d \d\.\d(–\d\.\d)? s(, )?)+", routing
+    ), routing
+    assert " 0.5" in routing and routing.endswith("4.0 s")
     assert any(line.startswith("perception: ") for line in lines), "--plot asks for perception"
     assert lines[-1] == f"plot: {out}"
     assert out.stat().st_size > 50_000

@@ -32,8 +32,9 @@ def summarize(plan: PlanResponse, reference: np.ndarray | None = None) -> str:
         lines.append(
             f"against the reference: mean error {error.mean():.2f} m, final {error[-1]:.2f} m"
         )
-    top = [f"{step.t:.1f}s {'+'.join(step.experts)}" for step in plan.routing]
-    lines.append("routing (top-k per step): " + ", ".join(top))
+    if plan.routing:
+        k = len(plan.routing[0].experts)
+        lines.append(f"routing (top-{k} per step): " + _routing_spans(plan))
     if plan.proposals:
         ends = [
             f"{p.expert} ({p.trajectory[-1].x:.1f}, {p.trajectory[-1].y:.1f})"
@@ -50,6 +51,21 @@ def summarize(plan: PlanResponse, reference: np.ndarray | None = None) -> str:
             f"at {sem.pixel_size_m:g} m{_class_shares(plan)}"
         )
     return "\n".join(lines)
+
+
+def _routing_spans(plan: PlanResponse) -> str:
+    """The selected experts as runs of steps: ``expert_0+expert_3 0.5–2.0 s, ...``."""
+    spans: list[tuple[str, float, float]] = []
+    for step in plan.routing:
+        chosen = "+".join(sorted(step.experts))
+        if spans and spans[-1][0] == chosen:
+            spans[-1] = (chosen, spans[-1][1], step.t)
+        else:
+            spans.append((chosen, step.t, step.t))
+    return ", ".join(
+        f"{chosen} {start:.1f} s" if start == end else f"{chosen} {start:.1f}–{end:.1f} s"
+        for chosen, start, end in spans
+    )
 
 
 def _class_shares(plan: PlanResponse) -> str:
