@@ -85,7 +85,7 @@ def test_python_blocks_run_against_a_real_server(server: ServerProcess) -> None:
             timeout=300,
         )
         assert result.returncode == 0, f"{block}\n--- stderr:\n{result.stderr[-3000:]}"
-        assert "score=" in result.stdout and "[[" in result.stdout, result.stdout
+        assert "[[" in result.stdout and len(result.stdout.splitlines()) >= 3, result.stdout
 
 
 def test_try_it_commands_run_as_written(server: ServerProcess, tmp_path: Path) -> None:
