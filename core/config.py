@@ -3,7 +3,7 @@
 These dataclasses are the single source of truth for how sensors become feature arrays and
 how targets are laid out; the model config embeds them and the bundle manifest records them,
 so the service builds features with exactly the parameters the model was trained with.
-Defaults follow NAVSIM's Transfuser (reference/navsim.md §3).
+Defaults follow NAVSIM's Transfuser (NAVSIM devkit ``agents/transfuser``).
 """
 
 from __future__ import annotations
@@ -94,6 +94,17 @@ class TargetConfig:
     bev_map_radius: float = 32.0
 
 
+# The BEV semantic map's classes by index, in the target (world/targets.py paints them in this
+# order) and in the perception head's output.
+BEV_CLASS_NAMES: tuple[str, ...] = (
+    "background",
+    "road",
+    "walkway",
+    "centerline",
+    "static_object",
+    "vehicle",
+    "pedestrian",
+)
 STATUS_DIM = 8  # driving command one-hot (4) + velocity (2) + acceleration (2)
 DRIVING_COMMANDS: tuple[str, ...] = ("left", "straight", "right", "unknown")
 

@@ -19,6 +19,7 @@ from artemis.service.decode import decode_cameras, decode_lidar, invalid
 from artemis.service.diagnostics import RoutingDiagnostics
 from artemis.service.features import build_features
 from artemis.service.metrics import ServiceMetrics
+from artemis.service.perception import perception_out
 from artemis.service.prepared import Prepared
 from artemis.service.schemas import (
     ModelInfo,
@@ -140,6 +141,7 @@ class Planner:
                 "decode": (decoded - start) * 1000.0,
                 "features": _ms(decoded),
             },
+            perception=options.perception,
         )
 
     def run(self, batch: list[Prepared]) -> list[PlanResponse]:
@@ -222,6 +224,9 @@ class Planner:
         samples = None
         if item.samples and result.samples is not None:
             samples = [self._poses(traj) for traj in result.samples[i]]
+        perception = None
+        if item.perception:
+            perception = perception_out(result.perception, i, self.feature_config.target)
         return PlanResponse(
             request_id=item.request_id,
             trajectory=self._poses(result.trajectory[i]),
@@ -230,6 +235,7 @@ class Planner:
             routing=routing,
             proposals=proposals,
             samples=samples,
+            perception=perception,
             driving_command=item.command,
             timing_ms={k: round(v, 3) for k, v in timings.items()},
             model=self.model_info,
