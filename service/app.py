@@ -123,6 +123,8 @@ class ServiceState:
                     f"{group} graphs run on {resolved.provider}/{resolved.precision} instead of "
                     f"the bundle's plan: {resolved.fallback}"
                 )
+        for graph, reason in getattr(self.runtime, "graph_fallbacks", {}).items():
+            log.warning(f"graph {graph} runs on the CPU provider: {reason}")
         self.metrics.observe_execution(self.runtime.execution)
         for group in self.runtime.execution:
             self.metrics.intra_op_threads.labels(group=group).set(intra)

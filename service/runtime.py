@@ -241,18 +241,30 @@ class PlannerRuntime:
             raise ValueError(f"intra_op_threads lacks the graph groups {missing}")
         self.group_threads: dict[str, int | None] = {g: intra_op_threads[g] for g in GRAPH_GROUPS}
         sessions: dict[str, ort.InferenceSession] = {}
+        self.graph_fallbacks: dict[str, str] = {}
         for name, spec in self.manifest.graphs.items():
             group = graph_group(name)
             threads = self.group_threads[group]
             options = session_options(threads, self.inter_op_threads, self.spinning)
+            path = str(self.bundle_dir / spec.file)
+            resolved = self.execution[group]
             try:
                 session = ort.InferenceSession(
-                    str(self.bundle_dir / spec.file),
-                    options,
-                    providers=session_providers(self.execution[group], threads),
+                    path, options, providers=session_providers(resolved, threads)
                 )
             except Exception as exc:
-                raise BundleError(f"onnxruntime cannot load {spec.file}: {exc}") from exc
+                if resolved.provider == "cpu":
+                    raise BundleError(f"onnxruntime cannot load {spec.file}: {exc}") from exc
+                # OpenVINO cannot compile every graph (e.g. some int8 QDQ ones): that graph
+                # runs on the CPU provider, and the reason is reported, never silent.
+                first_line = str(exc).strip().splitlines()[-1][:300]
+                self.graph_fallbacks[name] = f"OpenVINO could not compile it: {first_line}"
+                try:
+                    session = ort.InferenceSession(
+                        path, options, providers=session_providers(Resolved("cpu", "fp32"), threads)
+                    )
+                except Exception as cpu_exc:
+                    raise BundleError(f"onnxruntime cannot load {spec.file}: {cpu_exc}") from exc
             _check_session(name, session, spec)
             sessions[name] = session
         self.sessions = sessions
@@ -277,6 +289,7 @@ class PlannerRuntime:
             "layout": "sparse-moe",
             "execution": {group: r.describe() for group, r in self.execution.items()},
             "session_providers": self.providers_in_use(),
+            "graph_fallbacks": dict(self.graph_fallbacks),
             "intra_op_threads": dict(self.group_threads),
             "spinning": self.spinning,
             "expert_parallelism": self.expert_parallelism,
