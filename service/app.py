@@ -4,6 +4,12 @@ Start-up verifies the bundle's manifest and checksums and creates the onnxruntim
 with thread counts from the CPUs really available; a bad bundle fails start-up. Warm-up then
 runs in a background thread so ``/healthz`` answers at once while ``/readyz`` and ``/plan``
 say 503 until it is done.
+
+``POST /plan`` decides in this order, the cheap checks first: ready, Content-Type (415),
+admission (503, from the headers alone), the body within ``read_timeout_s`` (408, 413); then,
+on an admission worker thread and never on the event loop: JSON (400), the strict schema
+(422), decoding (422), planning and the JSON answer. A client that disconnects while its
+request waits is not planned.
 """
 
 from __future__ import annotations
@@ -19,33 +25,55 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from artemis.core.config import DRIVING_COMMANDS
+from artemis.core.config import DRIVING_COMMANDS, CameraConfig
 from artemis.core.manifest import Manifest
 from artemis.service.admission import AdmissionController
 from artemis.service.batching import MicroBatcher
 from artemis.service.cpu import available_cpus, intra_op_threads
 from artemis.service.diagnostics import RoutingDiagnostics
-from artemis.service.errors import ApiError, code_for_status, error_body
+from artemis.service.errors import ApiError, ClientGone, code_for_status, error_body
 from artemis.service.logging import LOGGER_NAME
 from artemis.service.metrics import ServiceMetrics
 from artemis.service.middleware import (
+    CLIENT_CLOSED_STATUS,
     ApiKeyMiddleware,
     BodyLimitMiddleware,
     RequestContextMiddleware,
     request_id_of,
 )
+from artemis.service.openapi import build_openapi
+from artemis.service.parsing import is_json_media_type, parse_plan_request, validation_message
 from artemis.service.pipeline import Planner, Runtime
-from artemis.service.schemas import ErrorResponse, HealthResponse, PlanRequest, PlanResponse
+from artemis.service.request_body import DisconnectWatch, read_body
+from artemis.service.schemas import ErrorResponse, HealthResponse, PlanResponse
 from artemis.service.settings import ServiceSettings
 
 log = logging.getLogger(LOGGER_NAME)
 PROTECTED_PATHS = ("/plan", "/experts")
-ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorResponse} for code in (400, 401, 413, 415, 422, 429, 500, 503)
+ERROR_DESCRIPTIONS: dict[int, str] = {
+    400: "malformed JSON (invalid_json, duplicate keys) or HTTP framing (bad_request)",
+    401: "missing or wrong bearer token (only with ARTEMIS_API_KEY)",
+    408: "the body did not arrive within the read timeout (read_timeout)",
+    413: "the body exceeds the size limit (body_too_large)",
+    415: "Content-Type is not JSON (unsupported_media_type)",
+    422: "the body breaks the schema or its content is unusable (the message names the field)",
+    500: "this request failed inside the service (runtime_error, internal)",
+    503: "overloaded, shutting_down or not_ready; with Retry-After",
 }
+
+
+def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for the error statuses a route really answers."""
+    return {
+        status: {"model": ErrorResponse, "description": ERROR_DESCRIPTIONS[status]}
+        for status in statuses
+    }
+
+
+PLAN_ERRORS = error_responses(400, 401, 408, 413, 415, 422, 500, 503)
 RuntimeFactory = Callable[..., Runtime]
 
 
@@ -126,12 +154,29 @@ class ServiceState:
             if on_fatal is not None:
                 on_fatal(self.warmup_error)
 
-    def plan_blocking(self, body: PlanRequest, request_id: str, admitted_at: float) -> PlanResponse:
-        """The work of one ``/plan`` request, on an admission worker thread."""
+    def plan_blocking(
+        self, body: bytes, request_id: str, admitted_at: float, gone: threading.Event
+    ) -> bytes:
+        """The work of one ``/plan`` request, on an admission worker thread: parse, validate,
+        decode, plan, serialise. Dropped (``ClientGone``) if its client has left meanwhile."""
+        if gone.is_set():
+            raise ClientGone("queued")
+        request = parse_plan_request(body)
+        item = self.planner.prepare(request, request_id, admitted_at)
+        if gone.is_set():
+            raise ClientGone("prepared")
         if self.batcher is None:
-            return self.planner.plan(body, request_id, admitted_at)
-        item = self.planner.prepare(body, request_id, admitted_at)
-        return self.batcher.submit(item).result()
+            response = self.planner.run([item])[0]
+        else:
+            response = self.batcher.submit(item).result()
+        return response.model_dump_json().encode()
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The bundle's camera names (the default ones before the bundle is loaded)."""
+        if self.planner is None:
+            return CameraConfig().cameras
+        return tuple(self.planner.feature_config.camera.cameras)
 
     def close(self) -> None:
         if self.admission is not None:
@@ -145,28 +190,6 @@ def _envelope(request: Request, status: int, code: str, message: str, headers=No
     return JSONResponse(body, status_code=status, headers=headers)
 
 
-def _validation_message(exc: RequestValidationError, content_type: str) -> tuple[int, str, str]:
-    errors = exc.errors()
-    if (
-        content_type
-        and "json" not in content_type.lower()
-        and any(tuple(e.get("loc", ())) == ("body",) for e in errors)
-    ):
-        return (
-            415,
-            "unsupported_media_type",
-            f"body: Content-Type {content_type!r}; send application/json",
-        )
-    if any(e.get("type") == "json_invalid" for e in errors):
-        detail = errors[0].get("ctx", {}).get("error", "JSON decode error")
-        return 400, "invalid_json", f"body: invalid JSON ({detail})"
-    parts = []
-    for e in errors[:10]:
-        loc = [str(p) for p in e.get("loc", ()) if p != "body"]
-        parts.append(f"{'.'.join(loc) or 'body'}: {e.get('msg', 'invalid')}")
-    return 422, "validation_error", "; ".join(parts)
-
-
 def _install_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -178,9 +201,7 @@ def _install_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
-        content_type = request.headers.get("content-type", "")
-        status, code, message = _validation_message(exc, content_type)
-        return _envelope(request, status, code, message)
+        return _envelope(request, 422, "validation_error", validation_message(exc.errors()))
 
     @app.exception_handler(Exception)
     async def internal(request: Request, exc: Exception) -> JSONResponse:
@@ -241,7 +262,7 @@ def create_app(
     @app.get(
         "/readyz",
         response_model=HealthResponse,
-        responses={503: {"model": ErrorResponse}},
+        responses=error_responses(500, 503),
         tags=["health"],
     )
     async def readyz(request: Request) -> Any:
@@ -250,33 +271,53 @@ def create_app(
             return not_ready(request)
         return HealthResponse(status="ready")
 
-    @app.post("/plan", response_model=PlanResponse, responses=ERROR_RESPONSES, tags=["planner"])
-    async def plan(body: PlanRequest, request: Request) -> Any:
+    @app.post("/plan", response_model=PlanResponse, responses=PLAN_ERRORS, tags=["planner"])
+    async def plan(request: Request) -> Response:
         """Plan 8 waypoints from three front cameras, the LiDAR sweep and the ego state."""
         if not state.ready.is_set():
             return not_ready(request)
-        request_id = request_id_of(request.scope) or ""
-        try:
-            future = state.admission.submit(
-                state.plan_blocking, body, request_id, time.perf_counter()
+        content_type = request.headers.get("content-type")
+        if not is_json_media_type(content_type):
+            raise ApiError(
+                415,
+                "unsupported_media_type",
+                f"body: Content-Type {content_type!r}; send application/json",
             )
+        request_id = request_id_of(request.scope) or ""
+        admitted_at = time.perf_counter()
+        try:
+            slot = state.admission.reserve()
         except ApiError as exc:
             state.metrics.rejected.labels(reason=exc.code).inc()
             raise
-        try:
-            return await asyncio.wrap_future(future)
-        except ApiError:
-            raise
-        except Exception as exc:
-            # The details stay in the log (found by the request id); the client gets no internals.
-            log.exception("planning failed", extra={"request_id": request_id})
-            raise ApiError(
-                500,
-                "runtime_error",
-                f"planning failed (internal error); see the server log for request {request_id}",
-            ) from exc
+        with slot:
+            try:
+                body = await read_body(request.receive, settings.read_timeout_s)
+            except ClientGone:
+                state.metrics.abandoned.labels(stage="body").inc()
+                return Response(status_code=CLIENT_CLOSED_STATUS)
+            watch = DisconnectWatch(request.receive)
+            try:
+                future = slot.start(state.plan_blocking, body, request_id, admitted_at, watch.gone)
+                content = await asyncio.wrap_future(future)
+            except ApiError:
+                raise
+            except ClientGone as gone:
+                state.metrics.abandoned.labels(stage=str(gone)).inc()
+                return Response(status_code=CLIENT_CLOSED_STATUS)
+            except Exception as exc:
+                # The details stay in the log (found by the request id); the client gets none.
+                log.exception("planning failed", extra={"request_id": request_id})
+                raise ApiError(
+                    500,
+                    "runtime_error",
+                    f"planning failed (internal error); see the server log for request {request_id}",
+                ) from exc
+            finally:
+                watch.stop()
+        return Response(content, media_type="application/json")
 
-    @app.get("/experts", tags=["planner"], responses={503: {"model": ErrorResponse}})
+    @app.get("/experts", tags=["planner"], responses=error_responses(401, 500, 503))
     async def experts(request: Request) -> Any:
         """The expert layout and routing statistics since start."""
         if state.manifest is None or state.diagnostics is None:
@@ -288,19 +329,31 @@ def create_app(
             "routing": state.diagnostics.snapshot(),
         }
 
-    @app.get("/model", tags=["planner"])
+    @app.get("/model", tags=["planner"], responses=error_responses(500, 503))
     async def model(request: Request) -> Any:
         """The manifest's public parts and the serving configuration."""
         if state.manifest is None:
             return not_ready(request)
         return {**_public_manifest(state.manifest, state.digest), "serving": state.threads}
 
-    @app.get("/metrics", tags=["health"])
+    @app.get("/metrics", tags=["health"], response_class=PlainTextResponse)
     async def metrics() -> Response:
         """Prometheus exposition."""
         return Response(state.metrics.render(), media_type=state.metrics.content_type)
 
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None or state.planner is None:
+            protected = PROTECTED_PATHS if settings.api_key else ()
+            document = build_openapi(app, state.cameras, settings.max_samples, protected)
+            if state.planner is None:  # before start-up: the default cameras, not cached
+                return document
+            app.openapi_schema = document
+        return app.openapi_schema
+
+    app.openapi = openapi
     app.add_middleware(ApiKeyMiddleware, api_key=settings.api_key, protected=PROTECTED_PATHS)
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
-    app.add_middleware(RequestContextMiddleware, metrics=state.metrics)
+    app.add_middleware(
+        RequestContextMiddleware, metrics=state.metrics, retry_after_s=settings.retry_after_s
+    )
     return app

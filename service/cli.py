@@ -49,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--warmup-runs", type=int, help="warm-up plans before ready (ARTEMIS_WARMUP_RUNS)"
     )
+    p.add_argument(
+        "--read-timeout-s", type=float, help="body must arrive within (ARTEMIS_READ_TIMEOUT_S)"
+    )
     p.add_argument("--log-level", help="log level (ARTEMIS_LOG_LEVEL, default info)")
     return p
 

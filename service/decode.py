@@ -2,7 +2,8 @@
 
 Every failure is an ``ApiError`` (422) whose message starts with the offending field, so a
 client sees exactly what to fix. Decoding is bounded: image dimensions are checked from the
-header before pixels are decoded, point counts before the array is built.
+header before pixels are decoded (``image_header.check_image_header``: no decompression bomb
+reaches Pillow), point counts before the array is built.
 """
 
 from __future__ import annotations
@@ -16,9 +17,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from artemis.service.errors import ApiError
+from artemis.service.errors import ApiError, name_list
+from artemis.service.image_header import IMAGE_FORMATS, check_image_header
 
-IMAGE_FORMATS = ("JPEG", "PNG")
 FLOAT_BYTES = 4
 
 
@@ -39,10 +40,11 @@ def decode_base64(text: str, field: str) -> bytes:
 def decode_image(text: str, field: str, max_pixels: int) -> np.ndarray:
     """A base64 JPEG or PNG → RGB uint8 array [H, W, 3]."""
     data = decode_base64(text, field)
+    check_image_header(data, field, max_pixels)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
-            image = Image.open(io.BytesIO(data))
+            image = Image.open(io.BytesIO(data), formats=IMAGE_FORMATS)
             if image.format not in IMAGE_FORMATS:
                 raise invalid(
                     "invalid_image", field, f"is {image.format}, expected one of {IMAGE_FORMATS}"
@@ -58,7 +60,14 @@ def decode_image(text: str, field: str, max_pixels: int) -> np.ndarray:
             rgb.load()
     except ApiError:
         raise
-    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombWarning) as exc:
+    except UnidentifiedImageError:
+        raise invalid("invalid_image", field, "is not a decodable JPEG/PNG") from None
+    except (
+        OSError,
+        ValueError,
+        Image.DecompressionBombError,
+        Image.DecompressionBombWarning,
+    ) as exc:
         raise invalid("invalid_image", field, f"is not a decodable JPEG/PNG ({exc})") from None
     return np.asarray(rgb, dtype=np.uint8)
 
@@ -72,7 +81,9 @@ def decode_cameras(
         raise invalid("missing_camera", "cameras", f"missing {missing}; expected {list(expected)}")
     unknown = sorted(set(cameras) - set(expected))
     if unknown:
-        raise invalid("unknown_camera", "cameras", f"unknown {unknown}; expected {list(expected)}")
+        raise invalid(
+            "unknown_camera", "cameras", f"unknown {name_list(unknown)}; expected {list(expected)}"
+        )
     return {name: decode_image(cameras[name], f"cameras.{name}", max_pixels) for name in expected}
 
 

@@ -1,25 +1,33 @@
 """The one error type of the service and its envelope ``{"error": {code, message, request_id}}``.
 
-``ApiError`` subclasses FastAPI's ``HTTPException`` so that an error raised while FastAPI
-reads the body (the streamed body limit) reaches the envelope handler unchanged.
+``ApiError`` subclasses FastAPI's ``HTTPException`` so that an error raised while the body is
+read (the streamed body limit) reaches the envelope handler unchanged. Every message goes
+through :func:`bounded`: object reprs are dropped and the length is capped, so an error body
+stays small (≤ 4 KB) whatever the input was.
 """
 
 from __future__ import annotations
 
+import re
+from collections.abc import Iterable
+
 from fastapi import HTTPException
+
+from artemis.service.settings import MAX_ERROR_MESSAGE_CHARS, MAX_ERROR_NAME_CHARS, MAX_ERROR_NAMES
 
 STATUS_CODES: dict[int, str] = {
     400: "bad_request",
     401: "unauthorized",
     404: "not_found",
     405: "method_not_allowed",
+    408: "read_timeout",
     413: "body_too_large",
     415: "unsupported_media_type",
     422: "validation_error",
-    429: "too_many_requests",
     500: "internal",
     503: "unavailable",
 }
+OBJECT_REPR = re.compile(r"<[^<>]{0,200}? at 0x[0-9a-fA-F]+>")
 
 
 class ApiError(HTTPException):
@@ -37,9 +45,34 @@ class ApiError(HTTPException):
         self.message = message
 
 
+class ClientGone(Exception):
+    """The client disconnected before its plan was computed; the work is dropped."""
+
+
+def bounded(text: str, limit: int = MAX_ERROR_MESSAGE_CHARS) -> str:
+    """``text`` without object reprs (``<_io.BytesIO object at 0x…>``), cut to ``limit``."""
+    # Lone surrogates (a JSON "\\ud800" in a key) would make the UTF-8 body unencodable.
+    text = OBJECT_REPR.sub("<object>", text).encode("utf-8", "backslashreplace").decode("utf-8")
+    if len(text) <= limit:
+        return text
+    suffix = f"… ({len(text) - limit} more characters)"
+    return text[: limit - len(suffix)] + suffix
+
+
+def name_list(names: Iterable[str]) -> str:
+    """A few names (each shortened) and how many more: ``['a', 'b'] and 99998 more``."""
+    names = list(names)
+    shown = [
+        name if len(name) <= MAX_ERROR_NAME_CHARS else name[:MAX_ERROR_NAME_CHARS] + "…"
+        for name in names[:MAX_ERROR_NAMES]
+    ]
+    rest = len(names) - len(shown)
+    return f"{shown}" + (f" and {rest} more" if rest else "")
+
+
 def error_body(code: str, message: str, request_id: str | None) -> dict[str, dict[str, object]]:
     """The envelope every failure answers with."""
-    return {"error": {"code": code, "message": message, "request_id": request_id}}
+    return {"error": {"code": code, "message": bounded(message), "request_id": request_id}}
 
 
 def code_for_status(status_code: int) -> str:

@@ -38,6 +38,15 @@ def build_features(
     config: FeatureConfig,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """camera [3, H, W], LiDAR BEV [C, H, W] and ego status [8], all float32, unbatched."""
+    # The schema bounds the ego state; this catches what float32 cannot hold all the same
+    # (a value beyond ±3.4e38 becomes inf), so it is a 422, never a 500.
+    with np.errstate(over="ignore"):
+        velocity32 = np.asarray(velocity, dtype=np.float64).astype(np.float32)
+        acceleration32 = np.asarray(acceleration, dtype=np.float64).astype(np.float32)
+    try:
+        status = features.ego_status(velocity32, acceleration32, command_one_hot(command))
+    except ValueError as exc:
+        raise ApiError(422, "validation_error", f"ego: {exc} (after the float32 cast)") from None
     try:
         camera = features.stitch_cameras(dict(images), config.camera)
     except ValueError as exc:
@@ -46,9 +55,4 @@ def build_features(
         lidar = features.lidar_bev(points, config.lidar)
     except ValueError as exc:
         raise ApiError(422, "invalid_lidar", f"lidar.points: {exc}") from None
-    status = features.ego_status(
-        np.asarray(velocity, dtype=np.float32),
-        np.asarray(acceleration, dtype=np.float32),
-        command_one_hot(command),
-    )
     return camera, lidar, status

@@ -61,6 +61,12 @@ class ServiceMetrics:
         self.rejected = Counter(
             f"{PREFIX}_rejected", "Requests refused by admission", ["reason"], registry=r
         )
+        self.abandoned = Counter(
+            f"{PREFIX}_abandoned",
+            "Requests dropped unplanned because the client disconnected, by stage",
+            ["stage"],
+            registry=r,
+        )
         self.batch_size = Histogram(
             f"{PREFIX}_batch_size", "Samples per runtime call", buckets=BATCH_BUCKETS, registry=r
         )

@@ -1,11 +1,14 @@
 """Pure ASGI middleware: request context (id, access log, metrics), body limit and API key.
 
 They are pure ASGI (not ``BaseHTTPMiddleware``) so that the body limit can answer 413 from
-``Content-Length`` before any of the body is read, and count streamed bytes otherwise.
+``Content-Length`` before any of the body is read, and count streamed bytes otherwise. The
+request context also answers a request that uvicorn cancels when the shutdown grace period
+ends with the envelope (503 ``shutting_down``), not uvicorn's plain-text 500.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hmac
 import json
 import re
@@ -26,6 +29,8 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 REQUEST_ID_HEADER = "x-request-id"
 REQUEST_ID_PATTERN = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
+# Logged and counted for a request whose client went away before it was answered (nginx's).
+CLIENT_CLOSED_STATUS = 499
 
 
 def request_id_of(scope: Scope) -> str | None:
@@ -61,9 +66,10 @@ def _header(scope: Scope, name: bytes) -> str | None:
 class RequestContextMiddleware:
     """Gives each request an id (echoing a valid ``X-Request-ID``), logs it and counts it."""
 
-    def __init__(self, app: ASGIApp, metrics: ServiceMetrics) -> None:
+    def __init__(self, app: ASGIApp, metrics: ServiceMetrics, retry_after_s: int = 1) -> None:
         self.app = app
         self.metrics = metrics
+        self.retry_after_s = retry_after_s
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -74,7 +80,7 @@ class RequestContextMiddleware:
             incoming if incoming and REQUEST_ID_PATTERN.match(incoming) else uuid.uuid4().hex
         )
         scope.setdefault("state", {})["request_id"] = request_id
-        status = {"code": 500}
+        status: dict[str, int | None] = {"code": None}
         start = time.perf_counter()
 
         async def send_with_id(message: Message) -> None:
@@ -86,19 +92,35 @@ class RequestContextMiddleware:
 
         try:
             await self.app(scope, receive, send_with_id)
+        except asyncio.CancelledError:
+            # uvicorn cancels the requests still running when the shutdown grace period ends.
+            if status["code"] is not None:
+                raise
+            await send_error(
+                send_with_id,
+                503,
+                "shutting_down",
+                "the service shut down before this request was answered; retry",
+                request_id,
+                {"retry-after": str(self.retry_after_s), "connection": "close"},
+            )
         finally:
             elapsed = time.perf_counter() - start
             route = scope.get("route")
             route_path = getattr(route, "path", None) or "unmatched"
-            self.metrics.observe_request(route_path, scope["method"], status["code"], elapsed)
-            log_access(request_id, scope["method"], scope["path"], status["code"], elapsed * 1000.0)
+            code = CLIENT_CLOSED_STATUS if status["code"] is None else status["code"]
+            self.metrics.observe_request(route_path, scope["method"], code, elapsed)
+            log_access(request_id, scope["method"], scope["path"], code, elapsed * 1000.0)
 
 
 class BodyTooLarge(ApiError):
     def __init__(self, limit: int, seen: int | None = None) -> None:
         size = f"{seen} bytes or more" if seen is not None else "the declared Content-Length"
         super().__init__(
-            413, "body_too_large", f"request body: {size} exceeds the limit of {limit} bytes"
+            413,
+            "body_too_large",
+            f"request body: {size} exceeds the limit of {limit} bytes",
+            headers={"Connection": "close"},
         )
 
 
@@ -117,18 +139,18 @@ class BodyLimitMiddleware:
         if declared is not None:
             if not declared.isdigit():
                 await send_error(
-                    send, 400, "bad_request", "Content-Length is not a number", request_id_of(scope)
+                    send,
+                    400,
+                    "bad_request",
+                    "Content-Length is not a number",
+                    request_id_of(scope),
+                    {"connection": "close"},
                 )
                 return
             if int(declared) > self.limit:
                 error = BodyTooLarge(self.limit)
                 await send_error(
-                    send,
-                    413,
-                    error.code,
-                    error.message,
-                    request_id_of(scope),
-                    {"connection": "close"},
+                    send, 413, error.code, error.message, request_id_of(scope), error.headers
                 )
                 return
         seen = 0

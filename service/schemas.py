@@ -1,49 +1,98 @@
 """Request and response models of the HTTP contract (DESIGN.md "HTTP contract").
 
-Structural checks (types, finite numbers, the driving command, option ranges) are pydantic's;
-checks that need the bundle (camera names, LiDAR size, image content) run in ``decode``.
+The request models are strict: a wrong JSON type is a 422 (no ``"8"`` for a number, no ``1``
+for a boolean, no ``6.0`` for an integer), numbers must be finite and the ego state lies
+within physical bounds (``minimum``/``maximum`` in the schema). Checks that need the bundle
+(camera names, LiDAR size, image content) run in ``decode``; the OpenAPI document states
+them too (``service/openapi.py``).
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from artemis.service.settings import EGO_MAX_ACCEL_MPS2, EGO_MAX_SPEED_MPS, MAX_ERROR_MESSAGE_CHARS
+
 DrivingCommand = Literal["left", "straight", "right", "unknown"]
 
+MIN_LIDAR_FIELDS = 3
 MAX_LIDAR_FIELDS = 64
 MAX_SEED = 2**63 - 1
+# Standard base64 with padding, as ``base64.b64decode(validate=True)`` accepts it (non-empty).
+BASE64_PATTERN = r"^(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{4}|[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=)$"
+IMAGE_MEDIA_TYPES = ("image/jpeg", "image/png")
+
+Speed = Annotated[float, Field(ge=-EGO_MAX_SPEED_MPS, le=EGO_MAX_SPEED_MPS)]
+Accel = Annotated[float, Field(ge=-EGO_MAX_ACCEL_MPS2, le=EGO_MAX_ACCEL_MPS2)]
+CameraImage = Annotated[
+    str,
+    Field(
+        description="base64 (standard alphabet, padded) of a JPEG or PNG file",
+        json_schema_extra={
+            "contentEncoding": "base64",
+            "pattern": BASE64_PATTERN,
+            "anyOf": [{"contentMediaType": media} for media in IMAGE_MEDIA_TYPES],
+        },
+    ),
+]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class EgoIn(_Strict):
     """Current ego state in the ego frame (rear axle; x forward, y left)."""
 
-    velocity: tuple[float, float] = Field(description="[vx, vy] in m/s")
-    acceleration: tuple[float, float] = Field(description="[ax, ay] in m/s²")
+    velocity: list[Speed] = Field(
+        min_length=2,
+        max_length=2,
+        description=f"[vx, vy] in m/s, each within ±{EGO_MAX_SPEED_MPS:g}",
+    )
+    acceleration: list[Accel] = Field(
+        min_length=2,
+        max_length=2,
+        description=f"[ax, ay] in m/s², each within ±{EGO_MAX_ACCEL_MPS2:g}",
+    )
     driving_command: DrivingCommand
 
 
 class LidarIn(_Strict):
     """Point cloud as base64 little-endian float32, row-major N×C, x y z first."""
 
-    points: str = Field(description="base64 of N×num_fields little-endian float32")
-    num_fields: int = Field(ge=3, le=MAX_LIDAR_FIELDS)
+    points: str = Field(
+        description=(
+            "base64 of N×num_fields little-endian float32 (N×num_fields×4 bytes, all finite; "
+            "N up to the service's point limit)"
+        ),
+        json_schema_extra={
+            "contentEncoding": "base64",
+            "contentMediaType": "application/octet-stream",
+            "pattern": BASE64_PATTERN,
+        },
+    )
+    num_fields: int = Field(
+        ge=MIN_LIDAR_FIELDS,
+        le=MAX_LIDAR_FIELDS,
+        description="values per point (x y z first); an integer literal (6, not 6.0)",
+    )
 
 
 class OptionsIn(_Strict):
     proposals: bool = Field(default=False, description="one trajectory per private expert")
-    samples: int = Field(default=0, ge=0, description="stochastic trajectories to draw")
-    seed: int | None = Field(default=None, ge=0, le=MAX_SEED)
+    samples: int = Field(
+        default=0, ge=0, description="stochastic trajectories to draw (up to the service's limit)"
+    )
+    seed: int | None = Field(default=None, ge=0, le=MAX_SEED, description="seed of the samples")
 
 
 class PlanRequest(_Strict):
     ego: EgoIn
-    cameras: dict[str, str] = Field(description="camera name → base64 JPEG/PNG")
+    cameras: dict[str, CameraImage] = Field(
+        description="camera name → base64 JPEG/PNG; exactly the bundle's cameras, all one size"
+    )
     lidar: LidarIn
     options: OptionsIn = Field(default_factory=OptionsIn)
 
@@ -90,7 +139,7 @@ class PlanResponse(BaseModel):
 
 class ErrorDetail(BaseModel):
     code: str
-    message: str
+    message: str = Field(max_length=MAX_ERROR_MESSAGE_CHARS, description="starts with the field")
     request_id: str | None
 
 

@@ -17,6 +17,15 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEMO_BUNDLE_RELATIVE = Path("bundles") / "artemis-demo"
 DEMO_BUNDLE_ENV = "ARTEMIS_DEMO_BUNDLE"
 
+# The contract's physical bounds of the ego state (schema minimum/maximum, enforced as 422).
+EGO_MAX_SPEED_MPS = 100.0
+EGO_MAX_ACCEL_MPS2 = 50.0
+# Error bodies stay small whatever the input: messages are cut, name lists capped.
+MAX_ERROR_MESSAGE_CHARS = 1024
+MAX_ERROR_NAMES = 5
+MAX_ERROR_NAME_CHARS = 40
+MAX_ERROR_ITEMS = 5
+
 
 @dataclass(frozen=True)
 class ServiceSettings:
@@ -46,6 +55,7 @@ class ServiceSettings:
     batch_max: int = 1
     batch_wait_ms: float = 2.0
     shutdown_grace_s: float = 30.0
+    read_timeout_s: float = 15.0
     retry_after_s: int = 1
     warmup_runs: int = 1
     log_level: str = "info"
@@ -63,6 +73,7 @@ class ServiceSettings:
             "batch_max": self.batch_max >= 1,
             "batch_wait_ms": self.batch_wait_ms >= 0,
             "shutdown_grace_s": self.shutdown_grace_s >= 0,
+            "read_timeout_s": self.read_timeout_s > 0,
             "retry_after_s": self.retry_after_s >= 1,
             "warmup_runs": self.warmup_runs >= 0,
         }
@@ -96,6 +107,7 @@ ENV_NAMES: dict[str, str] = {
     "batch_max": "ARTEMIS_BATCH_MAX",
     "batch_wait_ms": "ARTEMIS_BATCH_WAIT_MS",
     "shutdown_grace_s": "ARTEMIS_SHUTDOWN_GRACE_S",
+    "read_timeout_s": "ARTEMIS_READ_TIMEOUT_S",
     "retry_after_s": "ARTEMIS_RETRY_AFTER_S",
     "warmup_runs": "ARTEMIS_WARMUP_RUNS",
     "log_level": "ARTEMIS_LOG_LEVEL",

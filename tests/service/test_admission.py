@@ -56,3 +56,23 @@ def test_close_waits_for_work_then_refuses() -> None:
     with pytest.raises(ApiError) as info:
         admission.submit(slow)
     assert info.value.code == "shutting_down"
+
+
+def test_reserve_refuses_before_any_work_and_unused_slots_are_freed() -> None:
+    """Admission is decided before the body is read: a slot is taken (or 503) up front; a slot
+    whose work never starts (bad body, client gone) is given back on leaving the block."""
+    admission = AdmissionController(workers=1, queue_size=1, retry_after_s=2)
+    first, second = admission.reserve(), admission.reserve()
+    with pytest.raises(ApiError) as info:
+        admission.reserve()
+    assert info.value.code == "overloaded" and info.value.headers == {"Retry-After": "2"}
+    assert admission.queue_depth == 2 and admission.in_flight == 0
+    with first:
+        pass  # e.g. the body timed out: never started
+    assert admission.queue_depth == 1
+    with second:
+        assert second.start(lambda: 5).result(5) == 5
+    assert admission.queue_depth == 0
+    with pytest.raises(RuntimeError):
+        second.start(lambda: 6)
+    admission.close()
