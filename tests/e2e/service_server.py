@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
@@ -92,3 +93,14 @@ class ServerProcess:
             code = self.process.wait(STOP_TIMEOUT_S)
         self._log.close()
         return code
+
+
+def serve_until_done(bundle: Path, log_path: Path, **env: str) -> Iterator[ServerProcess]:
+    """Fixture body: a ready server, stopped afterwards, which must then exit 0."""
+    process = ServerProcess(bundle, log_path, **env)
+    try:
+        process.wait_ready()
+        yield process
+    finally:
+        code = process.stop()
+    assert code == 0, process.log()

@@ -14,7 +14,7 @@ import httpx
 import numpy as np
 import pytest
 from service_bundle import BundleFiles, load_torch_model, offline_plan, plan_body, poses
-from service_server import ServerProcess
+from service_server import ServerProcess, serve_until_done
 
 KEY = "e2e-secret-key"
 AUTH = {"Authorization": f"Bearer {KEY}"}
@@ -29,7 +29,7 @@ HEALTH_UNDER_LOAD_S = 1.0  # /healthz stays answerable while /plan saturates the
 def server(
     bundle_files: BundleFiles, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[ServerProcess]:
-    process = ServerProcess(
+    yield from serve_until_done(
         bundle_files.bundle,
         tmp_path_factory.mktemp("logs") / "server.log",
         ARTEMIS_API_KEY=KEY,
@@ -39,12 +39,6 @@ def server(
         ARTEMIS_MAX_BODY_BYTES=str(MAX_BODY),
         ARTEMIS_MAX_SAMPLES=str(MAX_SAMPLES),
     )
-    try:
-        process.wait_ready()
-        yield process
-    finally:
-        code = process.stop()
-    assert code == 0, process.log()
 
 
 def post(
