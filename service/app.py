@@ -29,12 +29,18 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from artemis.core.config import DRIVING_COMMANDS, CameraConfig
-from artemis.core.manifest import Manifest
+from artemis.core.manifest import BundleError, Manifest
 from artemis.service.admission import AdmissionController
 from artemis.service.batching import MicroBatcher
 from artemis.service.cpu import available_cpus, intra_op_threads
 from artemis.service.diagnostics import RoutingDiagnostics
-from artemis.service.errors import ApiError, ClientGone, code_for_status, error_body
+from artemis.service.errors import (
+    BAD_BUNDLE,
+    ApiError,
+    ClientGone,
+    code_for_status,
+    error_body,
+)
 from artemis.service.logging import LOGGER_NAME
 from artemis.service.metrics import ServiceMetrics
 from artemis.service.middleware import (
@@ -229,7 +235,12 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        await asyncio.to_thread(state.start, runtime_factory or default_runtime_factory())
+        try:
+            await asyncio.to_thread(state.start, runtime_factory or default_runtime_factory())
+        except BundleError as exc:  # what only the runtime checks (graph I/O, routing)
+            if on_fatal is not None:
+                on_fatal(f"{BAD_BUNDLE}: {exc}")
+            raise
         threading.Thread(
             target=state.warm_up, args=(on_fatal,), name="artemis-warmup", daemon=True
         ).start()

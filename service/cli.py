@@ -16,6 +16,7 @@ from functools import partial
 from pathlib import Path
 
 from artemis.core.manifest import BundleError, load_bundle_manifest
+from artemis.service.errors import BAD_BUNDLE
 from artemis.service.logging import configure_logging
 from artemis.service.settings import ServiceSettings, settings_from_env
 
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         load_bundle_manifest(bundle, verify=True)
     except BundleError as exc:
         hint = "" if settings.bundle else " (no --bundle given: this is the shipped demo bundle)"
-        print(f"artemis serve: bad bundle{hint}: {exc}", file=sys.stderr)
+        print(f"artemis serve: {BAD_BUNDLE}{hint}: {exc}", file=sys.stderr)
         return EXIT_BAD_BUNDLE
     fatal: list[str] = []
     server: uvicorn.Server | None = None
@@ -107,13 +108,15 @@ def main(argv: list[str] | None = None) -> int:
     previous = {sig: signal.signal(sig, _after_graceful_shutdown) for sig in STOP_SIGNALS}
     try:
         server.run()
+    except SystemExit:
+        pass  # uvicorn's exit when the lifespan start-up failed: reported below
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     if fatal or not server.started:
         reason = fatal[0] if fatal else "start-up failed (see the log above)"
         print(f"artemis serve: {reason}", file=sys.stderr)
-        return EXIT_STARTUP_FAILED
+        return EXIT_BAD_BUNDLE if reason.startswith(BAD_BUNDLE) else EXIT_STARTUP_FAILED
     return 0
 
 

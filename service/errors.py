@@ -27,6 +27,8 @@ STATUS_CODES: dict[int, str] = {
     500: "internal",
     503: "unavailable",
 }
+# How a start-up refusal of the bundle begins (``artemis serve`` exits 2 on it).
+BAD_BUNDLE = "bad bundle"
 OBJECT_REPR = re.compile(r"<[^<>]{0,200}? at 0x[0-9a-fA-F]+>")
 
 

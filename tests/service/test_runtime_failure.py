@@ -1,69 +1,31 @@
 """An onnxruntime failure mid-request is a 500 for that request only; the service keeps serving.
 
-The bundle's refinement graph is replaced by a real ONNX graph with the same signature that
-only runs when the number of stacked runs is a multiple of 7 (a Reshape to [-1, 7·8·3]): the
-warm-up (routed + 5 proposals + 1 sample = 7 runs) and such requests succeed, a plain request
-(1 run) makes onnxruntime raise.
+The bundle is ``fault_bundles.fragile_bundle``: its refinement graph only runs for a multiple
+of 7 stacked runs, so a plain request (1 run) makes onnxruntime raise.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import onnx
 import pytest
 from fastapi.testclient import TestClient
-from onnx import helper
+from fault_bundles import fragile_bundle
 from service_bundle import BundleFiles, plan_body
 
-from artemis.core.manifest import sha256_file
 from artemis.service.app import create_app
 from artemis.service.logging import LOGGER_NAME
 from artemis.service.settings import ServiceSettings
-
-RUNS_THAT_WORK = 7
-
-
-def fragile_refinement(original: Path, target: Path) -> None:
-    model = onnx.load(str(original), load_external_data=False)
-    graph = model.graph
-    trajectory, output = graph.input[0], graph.output[0]
-    dims = [d.dim_value for d in trajectory.type.tensor_type.shape.dim[1:]]
-    width = RUNS_THAT_WORK * dims[0] * dims[1]
-    nodes = [
-        helper.make_node(
-            "Constant",
-            [],
-            ["flat_shape"],
-            value=helper.make_tensor("c", onnx.TensorProto.INT64, [2], [-1, width]),
-        ),
-        helper.make_node("Reshape", [trajectory.name, "flat_shape"], ["flat"]),
-        helper.make_node("Shape", [trajectory.name], ["shape"]),
-        helper.make_node("Reshape", ["flat", "shape"], [output.name]),
-    ]
-    fragile = helper.make_graph(nodes, "fragile_refinement", list(graph.input), [output])
-    onnx.save(
-        helper.make_model(fragile, opset_imports=model.opset_import, ir_version=model.ir_version),
-        str(target),
-    )
 
 
 @pytest.fixture(scope="module")
 def client(
     bundle_files: BundleFiles, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[TestClient]:
-    bundle = tmp_path_factory.mktemp("fragile") / "bundle"
-    shutil.copytree(bundle_files.bundle, bundle)
-    manifest = json.loads((bundle / "manifest.json").read_text())
-    spec = manifest["graphs"]["refinement"]
-    fragile_refinement(bundle_files.bundle / spec["file"], bundle / spec["file"])
-    spec["sha256"] = sha256_file(bundle / spec["file"])
-    (bundle / "manifest.json").write_text(json.dumps(manifest))
+    bundle = fragile_bundle(bundle_files.bundle, tmp_path_factory.mktemp("fragile") / "bundle")
     with TestClient(
         create_app(ServiceSettings(bundle=bundle, threads=1, max_points=50_000))
     ) as test_client:
