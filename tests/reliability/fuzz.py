@@ -1,10 +1,12 @@
 """Schemathesis (``--checks all``) against a live server's ``/openapi.json``, summarised.
 
-``run_fuzz`` runs the schemathesis CLI with the hooks of ``fuzz_hooks.py`` and an NDJSON
-report, then counts from that report: cases sent, answers by status and by generation mode
-(positive: schema-valid; negative: schema-invalid), 5xx answers, and failed checks by name
-(the conformance ones are the schema violations). Used by ``test_fuzz.py`` (a few hundred
-cases) and by ``bench/reliability.py fuzz`` (the committed run).
+``run_fuzz`` runs the schemathesis CLI once per pass with the hooks of ``fuzz_hooks.py`` and
+an NDJSON report, then counts over the reports: cases sent, answers by status and by
+generation mode (positive: schema-valid; negative: schema-invalid), 5xx answers, and failed
+checks by name (the conformance ones are the schema violations). A pass in mode ``all``
+draws only a few hundred positive ``/plan`` cases however many it is allowed, so the long run
+adds a positive-only pass. Used by ``test_fuzz.py`` (a few hundred cases) and by
+``bench/reliability.py fuzz`` (the committed run).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import os
 import subprocess
 import sys
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +31,16 @@ SCHEMA_CHECKS = frozenset(
 )
 
 
-def schemathesis_command(url: str, max_examples: int, report_dir: Path, seed: int) -> list[str]:
+@dataclass(frozen=True)
+class FuzzPass:
+    """One schemathesis run: its generation mode, examples per operation and phases."""
+
+    max_examples: int
+    mode: str = "all"
+    phases: str = "examples,coverage,fuzzing"
+
+
+def schemathesis_command(url: str, run: FuzzPass, report_dir: Path, seed: int) -> list[str]:
     executable = Path(sys.executable).with_name("schemathesis")
     return [
         str(executable),
@@ -36,8 +48,12 @@ def schemathesis_command(url: str, max_examples: int, report_dir: Path, seed: in
         f"{url}/openapi.json",
         "--checks",
         "all",
+        "--mode",
+        run.mode,
+        "--phases",
+        run.phases,
         "--max-examples",
-        str(max_examples),
+        str(run.max_examples),
         "--seed",
         str(seed),
         "--workers",
@@ -52,14 +68,15 @@ def schemathesis_command(url: str, max_examples: int, report_dir: Path, seed: in
     ]
 
 
-def summarise(report: Path) -> dict[str, Any]:
-    """Counts over every recorded interaction of an NDJSON report."""
+def summarise(reports: list[Path]) -> dict[str, Any]:
+    """Counts over every recorded interaction of the NDJSON reports."""
     statuses: Counter[str] = Counter()
     by_mode: dict[str, Counter[str]] = {}
     by_operation: Counter[str] = Counter()
     failed_checks: Counter[str] = Counter()
     failures: list[dict[str, Any]] = []
-    for line in report.read_text().splitlines():
+    lines = [line for report in reports for line in report.read_text().splitlines()]
+    for line in lines:
         event = json.loads(line)
         finished = event.get("ScenarioFinished")
         if not finished:
@@ -94,26 +111,33 @@ def summarise(report: Path) -> dict[str, Any]:
 
 
 def run_fuzz(
-    url: str, max_examples: int, report_dir: Path, seed: int = 0, timeout_s: float = 600
+    url: str, passes: list[FuzzPass], report_dir: Path, seed: int = 0, timeout_s: float = 600
 ) -> dict[str, Any]:
-    """Run schemathesis against ``url``; the summary plus its exit code and output tail."""
-    report_dir.mkdir(parents=True, exist_ok=True)
+    """Run schemathesis against ``url`` once per pass; the summary of all, the exit codes and
+    the output tail of the last."""
     env = {
         **os.environ,
         "PYTHONPATH": os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
         "SCHEMATHESIS_HOOKS": "fuzz_hooks",
     }
-    result = subprocess.run(
-        schemathesis_command(url, max_examples, report_dir, seed),
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-        env=env,
-        cwd=report_dir,
-    )
-    (report,) = sorted(report_dir.glob("*.ndjson"))
+    reports, exit_codes, output = [], [], ""
+    for i, run in enumerate(passes):
+        folder = report_dir / f"pass{i}"
+        folder.mkdir(parents=True, exist_ok=True)
+        result = subprocess.run(
+            schemathesis_command(url, run, folder, seed),
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            env=env,
+            cwd=folder,
+        )
+        reports += sorted(folder.glob("*.ndjson"))
+        exit_codes.append(result.returncode)
+        output = result.stdout[-3000:]
     return {
-        **summarise(report),
-        "exit_code": result.returncode,
-        "output_tail": result.stdout[-3000:],
+        "passes": [vars(run) for run in passes],
+        **summarise(reports),
+        "exit_codes": exit_codes,
+        "output_tail": output,
     }

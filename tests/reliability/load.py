@@ -8,6 +8,7 @@ Both talk HTTP to a live server on 127.0.0.1, bounded in time, and sample the se
 from __future__ import annotations
 
 import json
+import multiprocessing
 import threading
 import time
 from collections import Counter
@@ -184,6 +185,25 @@ def service_time(url: str, body: bytes, runs: int) -> float:
     return float(np.median(times))
 
 
+def _probe(url: str, paths: list[str], every_s: float, duration_s: float, out: Any) -> None:
+    """GET ``paths`` in turn every ``every_s`` for ``duration_s``; sends the timings to ``out``."""
+    latencies: dict[str, list[float]] = {path: [] for path in paths}
+    errors: list[str] = []
+    deadline = time.monotonic() + duration_s
+    with httpx.Client(base_url=url, timeout=30.0) as http:
+        i = 0
+        while time.monotonic() < deadline:
+            path = paths[i % len(paths)]
+            i += 1
+            sent = time.perf_counter()
+            ok = http.get(path).status_code == 200
+            latencies[path].append(time.perf_counter() - sent)
+            if not ok:
+                errors.append(f"{path} not 200")
+            time.sleep(every_s)
+    out.send({"latencies": latencies, "errors": errors})
+
+
 def overload(
     url: str,
     body: bytes,
@@ -191,7 +211,7 @@ def overload(
     multiple: float,
     duration_s: float,
     probe_every_s: float = 0.05,
-    senders: int = 48,
+    senders: int = 16,
 ) -> dict[str, Any]:
     """Open-loop ``/plan`` arrivals at ``multiple``× the sustainable rate for ``duration_s``,
     while ``/healthz`` and ``/experts`` are probed in turn every ``probe_every_s``.
@@ -207,7 +227,6 @@ def overload(
     errors: list[str] = []
     missing_retry_after = 0
     probes: dict[str, list[float]] = {"/healthz": [], "/experts": []}
-    stop = threading.Event()
 
     def send() -> None:
         nonlocal missing_retry_after
@@ -230,24 +249,13 @@ def overload(
             if response.status_code not in (200, 503):
                 errors.append(str(response.status_code))
 
-    def prober() -> None:
-        with httpx.Client(base_url=url, timeout=30.0) as http:
-            paths = list(probes)
-            i = 0
-            while not stop.is_set():
-                path = paths[i % len(paths)]
-                i += 1
-                sent = time.perf_counter()
-                ok = http.get(path).status_code == 200
-                elapsed = time.perf_counter() - sent
-                with lock:
-                    probes[path].append(elapsed)
-                    if not ok:
-                        errors.append(f"{path} not 200")
-                stop.wait(probe_every_s)
-
-    probe_thread = threading.Thread(target=prober)
-    probe_thread.start()
+    # The prober is a process of its own, so that its timings do not include waiting for the
+    # GIL behind the sender threads.
+    receiver, sender = multiprocessing.Pipe(duplex=False)
+    probe_process = multiprocessing.get_context("fork").Process(
+        target=_probe, args=(url, list(probes), probe_every_s, duration_s, sender)
+    )
+    probe_process.start()
     start = time.perf_counter()
     late: list[float] = []
     with ThreadPoolExecutor(max_workers=senders) as pool:
@@ -260,8 +268,11 @@ def overload(
                 late.append(now - due)
             pool.submit(send)
             n += 1
-        stop.set()
-    probe_thread.join(60)
+    probed = receiver.recv() if receiver.poll(duration_s + 60) else {}
+    probe_process.join(60)
+    for path, values in probed.get("latencies", {}).items():
+        probes[path] += values
+    errors += probed.get("errors", [])
     for http in opened:
         http.close()
     refused = by_status.get(503, [])

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from fuzz import run_fuzz
+from fuzz import FuzzPass, run_fuzz
 from service_bundle import BundleFiles
 from service_server import serve_until_done
 
@@ -23,11 +23,11 @@ def test_schemathesis_finds_nothing(bundle_files: BundleFiles, tmp_path: Path) -
     for server in serve_until_done(
         bundle_files.bundle, tmp_path / "server.log", ARTEMIS_MAX_SAMPLES="2"
     ):
-        result = run_fuzz(server.url, MAX_EXAMPLES, tmp_path / "report", seed=13)
+        result = run_fuzz(server.url, [FuzzPass(MAX_EXAMPLES)], tmp_path / "report", seed=13)
         assert result["cases"] >= 200, result
         assert result["server_errors"] == 0, result["failures"]
         assert result["schema_violations"] == 0 and not result["failed_checks"], result["failures"]
-        assert result["exit_code"] == 0, result["output_tail"]
+        assert result["exit_codes"] == [0], result["output_tail"]
         assert set(result["by_mode"]["positive"]) == {"200"}, result["by_mode"]
         assert result["share_200"] >= MIN_SHARE_200, result["statuses"]
         assert server.get("/healthz").status_code == 200
