@@ -8,6 +8,7 @@ validated by the strict pydantic models.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -31,8 +32,8 @@ def is_json_media_type(content_type: str | None) -> bool:
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     result = dict(pairs)
     if len(result) != len(pairs):
-        seen: set[str] = set()
-        duplicated = [key for key, _ in pairs if key in seen or seen.add(key)]
+        counts = Counter(key for key, _ in pairs)
+        duplicated = [key for key, count in counts.items() if count > 1]
         raise ValueError(f"duplicate key(s) {name_list(duplicated)} in one object")
     return result
 
