@@ -137,31 +137,47 @@ def test_onnxruntime_error_mid_request_fails_only_that_request(
         assert server.stop() == 0, server.log()
 
 
-def test_sigterm_under_load_answers_every_request(
-    bundle_files: BundleFiles, scene_dir: Path, tmp_path: Path
-) -> None:
+def terminate_under_load(
+    bundle_files: BundleFiles,
+    body: dict[str, Any],
+    log: Path,
+    requests: int,
+    queued: int,
+    grace_s: float,
+) -> list[httpx.Response]:
+    """Send ``requests`` concurrent plans to a 1-worker server, SIGTERM it once ``queued``
+    wait, and return every answer; the server must exit 0 and no request go unanswered."""
     server = ServerProcess(
         bundle_files.bundle,
-        tmp_path / "server.log",
+        log,
         ARTEMIS_WORKERS="1",
-        ARTEMIS_QUEUE_SIZE="4",
+        ARTEMIS_QUEUE_SIZE=str(requests),
         ARTEMIS_MAX_SAMPLES=str(SLOW_SAMPLES),
-        ARTEMIS_SHUTDOWN_GRACE_S="120",
+        ARTEMIS_SHUTDOWN_GRACE_S=str(grace_s),
     )
     try:
         server.wait_ready()
-        body = plan_body(scene_dir, proposals=True, samples=SLOW_SAMPLES // 4, seed=1)
         results: list[httpx.Response | Exception] = []
-        threads = [fire(server.url, body, results) for _ in range(5)]
-        wait_for(lambda: metric(server, "artemis_queue_depth") >= 3, "a queue under load")
+        threads = [fire(server.url, body, results) for _ in range(requests)]
+        wait_for(lambda: metric(server, "artemis_queue_depth") >= queued, "a queue under load")
         server.terminate()
         for thread in threads:
             thread.join(WAIT_S * 2)
-        assert len(results) == 5 and all(isinstance(r, httpx.Response) for r in results), results
-        assert [r.status_code for r in results] == [200] * 5, [r.text[:200] for r in results]
+        assert len(results) == requests, results
+        assert all(isinstance(r, httpx.Response) for r in results), results
         assert server.process.wait(WAIT_S) == 0, server.log()
+        assert "Exception in ASGI application" not in server.log(tail=None)
+        return results
     finally:
         server.stop()
+
+
+def test_sigterm_under_load_answers_every_request(
+    bundle_files: BundleFiles, scene_dir: Path, tmp_path: Path
+) -> None:
+    body = plan_body(scene_dir, proposals=True, samples=SLOW_SAMPLES // 4, seed=1)
+    results = terminate_under_load(bundle_files, body, tmp_path / "s.log", 5, 3, grace_s=120)
+    assert [r.status_code for r in results] == [200] * 5, [r.text[:200] for r in results]
 
 
 def test_a_client_that_leaves_is_not_planned(
@@ -201,31 +217,11 @@ def test_a_client_that_leaves_is_not_planned(
 def test_grace_period_expiry_answers_503_shutting_down(
     bundle_files: BundleFiles, scene_dir: Path, tmp_path: Path
 ) -> None:
-    server = ServerProcess(
-        bundle_files.bundle,
-        tmp_path / "server.log",
-        ARTEMIS_WORKERS="1",
-        ARTEMIS_QUEUE_SIZE="4",
-        ARTEMIS_MAX_SAMPLES=str(SLOW_SAMPLES),
-        ARTEMIS_SHUTDOWN_GRACE_S="1",
-    )
-    try:
-        server.wait_ready()
-        body = plan_body(scene_dir, proposals=True, samples=SLOW_SAMPLES, seed=2)
-        results: list[httpx.Response | Exception] = []
-        threads = [fire(server.url, body, results) for _ in range(3)]
-        wait_for(lambda: metric(server, "artemis_queue_depth") >= 2, "a queue behind a slow run")
-        server.terminate()
-        for thread in threads:
-            thread.join(WAIT_S)
-        assert len(results) == 3 and all(isinstance(r, httpx.Response) for r in results), results
-        refused = [r for r in results if r.status_code == 503]
-        assert refused and all(r.status_code in (200, 503) for r in results)
-        for response in refused:
-            assert response.headers["content-type"] == "application/json"
-            assert response.json()["error"]["code"] == "shutting_down"
-            assert response.headers["retry-after"] == "1"
-        assert server.process.wait(WAIT_S) == 0, server.log()
-        assert "Exception in ASGI application" not in server.log(tail=None)
-    finally:
-        server.stop()
+    body = plan_body(scene_dir, proposals=True, samples=SLOW_SAMPLES, seed=2)
+    results = terminate_under_load(bundle_files, body, tmp_path / "s.log", 3, 2, grace_s=1)
+    refused = [r for r in results if r.status_code == 503]
+    assert refused and all(r.status_code in (200, 503) for r in results)
+    for response in refused:
+        assert response.headers["content-type"] == "application/json"
+        assert response.json()["error"]["code"] == "shutting_down"
+        assert response.headers["retry-after"] == "1"
