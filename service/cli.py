@@ -16,6 +16,7 @@ from functools import partial
 from pathlib import Path
 
 from artemis.core.manifest import BundleError, load_bundle_manifest
+from artemis.service.errors import BAD_BUNDLE
 from artemis.service.execution import (
     PRECISION_CHOICES,
     PROVIDER_CHOICES,
@@ -55,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--warmup-runs", type=int, help="warm-up plans before ready (ARTEMIS_WARMUP_RUNS)"
     )
+    p.add_argument(
+        "--read-timeout-s", type=float, help="body must arrive within (ARTEMIS_READ_TIMEOUT_S)"
+    )
     p.add_argument("--log-level", help="log level (ARTEMIS_LOG_LEVEL, default info)")
     p.add_argument(
         "--provider",
@@ -92,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         manifest = load_bundle_manifest(bundle, verify=True)
     except BundleError as exc:
         hint = "" if settings.bundle else " (no --bundle given: this is the shipped demo bundle)"
-        print(f"artemis serve: bad bundle{hint}: {exc}", file=sys.stderr)
+        print(f"artemis serve: {BAD_BUNDLE}{hint}: {exc}", file=sys.stderr)
         return EXIT_BAD_BUNDLE
     try:
         resolve_execution(manifest.execution, settings.provider, settings.precision)
@@ -125,13 +129,15 @@ def main(argv: list[str] | None = None) -> int:
     previous = {sig: signal.signal(sig, _after_graceful_shutdown) for sig in STOP_SIGNALS}
     try:
         server.run()
+    except SystemExit:
+        pass  # uvicorn's exit when the lifespan start-up failed: reported below
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     if fatal or not server.started:
         reason = fatal[0] if fatal else "start-up failed (see the log above)"
         print(f"artemis serve: {reason}", file=sys.stderr)
-        return EXIT_STARTUP_FAILED
+        return EXIT_BAD_BUNDLE if reason.startswith(BAD_BUNDLE) else EXIT_STARTUP_FAILED
     return 0
 
 
