@@ -82,10 +82,10 @@ def bandwidth() -> dict[str, float]:
 def perception_gflop() -> float:
     from torch.utils.flop_counter import FlopCounterMode
 
-    model = ArtemisModel(paper_config()).eval()
+    model = ArtemisModel(paper_config()).eval().requires_grad_(False)
     camera = torch.rand(1, *model.perception.camera_shape)
     lidar = torch.rand(1, *model.perception.lidar_shape)
-    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+    with FlopCounterMode(display=False) as counter:
         model.perception(camera, lidar)
     return counter.get_total_flops() / 1e9
 

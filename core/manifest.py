@@ -1,4 +1,4 @@
-"""The bundle manifest: what ``artemis export`` writes and the service loads (DESIGN.md "The bundle").
+"""The bundle manifest: what ``artemis export`` writes and the service loads (docs/export.md).
 
 A bundle is a directory holding ``manifest.json`` plus the ONNX graphs it names: perception,
 the BEV keys/values, the step encoder and router, one graph per expert, the step head and the
