@@ -58,7 +58,7 @@ def plan_split(
         batch = []
         for scene in scenes:
             i = scene.current_index
-            images = {n: scene.camera_image(i, n, camera_cfg) for n in cfg.camera.cameras}
+            images = scene.camera_images(i, cfg.camera.cameras, camera_cfg)
             velocity, acceleration, command = scene.ego_status()
             points = np.asarray(scene.lidar_points(i), dtype=np.float32).T
             batch.append(

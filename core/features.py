@@ -6,7 +6,7 @@ identical inputs. Everything is vectorised numpy.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 
 import numpy as np
 from PIL import Image
@@ -85,18 +85,35 @@ def jpeg_reduction(image_width: int, image_height: int, cfg: CameraConfig) -> in
     return 1
 
 
-def camera_array(image: Image.Image, cfg: CameraConfig) -> np.ndarray:
+def image_reduction(image: Image.Image, cfg: CameraConfig) -> int:
+    """:func:`jpeg_reduction` for a JPEG, 1 for anything else (a PNG decodes at full size)."""
+    return jpeg_reduction(*image.size, cfg) if image.format == "JPEG" else 1
+
+
+def camera_array(image: Image.Image, cfg: CameraConfig, reduction: int | None = None) -> np.ndarray:
     """RGB uint8 ``[H, W, 3]`` of an opened, not yet loaded, camera image.
 
-    A JPEG is decoded at :func:`jpeg_reduction` (``Image.draft``), so the pixels that the
-    stitch would throw away are never computed; anything else decodes at full size.
+    A JPEG is decoded at ``reduction`` (default :func:`image_reduction`) with
+    ``Image.draft``, so the pixels that the stitch would throw away are never computed;
+    anything else decodes at full size.
     """
-    if image.format == "JPEG":
-        reduction = jpeg_reduction(*image.size, cfg)
-        if reduction > 1:
-            width, height = image.size
-            image.draft("RGB", (width // reduction, height // reduction))
+    reduction = image_reduction(image, cfg) if reduction is None else reduction
+    if image.format == "JPEG" and reduction > 1:
+        width, height = image.size
+        image.draft("RGB", (width // reduction, height // reduction))
     return np.asarray(image.convert("RGB"))
+
+
+def common_reduction(images: Iterable[Image.Image], cfg: CameraConfig) -> int:
+    """The reduction every camera of one frame can take: all cameras must decode to one size
+    (a PNG among JPEGs keeps them all at full size)."""
+    return min((image_reduction(image, cfg) for image in images), default=1)
+
+
+def camera_arrays(images: Mapping[str, Image.Image], cfg: CameraConfig) -> dict[str, np.ndarray]:
+    """Every opened camera image of one frame decoded at their :func:`common_reduction`."""
+    reduction = common_reduction(images.values(), cfg)
+    return {name: camera_array(image, cfg, reduction) for name, image in images.items()}
 
 
 def stitch_cameras(images: Mapping[str, np.ndarray], cfg: CameraConfig) -> np.ndarray:

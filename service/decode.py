@@ -40,37 +40,14 @@ def decode_base64(text: str, field: str) -> bytes:
         raise invalid("invalid_base64", field, f"is not valid base64 ({exc})") from None
 
 
-def decode_image(
-    text: str, field: str, max_pixels: int, camera: CameraConfig | None = None
-) -> np.ndarray:
-    """A base64 JPEG or PNG → RGB uint8 array [H, W, 3].
-
-    With ``camera`` a JPEG decodes at the reduced size the features need
-    (:func:`artemis.core.features.camera_array`, the training path's decoder too).
-    """
+def open_image(text: str, field: str, max_pixels: int) -> Image.Image:
+    """A base64 JPEG or PNG opened and checked from its header: pixels not decoded yet."""
     data = decode_base64(text, field)
     check_image_header(data, field, max_pixels)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
             image = Image.open(io.BytesIO(data), formats=IMAGE_FORMATS)
-            if image.format not in IMAGE_FORMATS:
-                raise invalid(
-                    "invalid_image", field, f"is {image.format}, expected one of {IMAGE_FORMATS}"
-                )
-            width, height = image.size
-            if width * height > max_pixels:
-                raise invalid(
-                    "invalid_image",
-                    field,
-                    f"is {width}×{height} pixels, more than the limit of {max_pixels}",
-                )
-            if camera is not None:
-                return features.camera_array(image, camera)
-            rgb = image.convert("RGB")
-            rgb.load()
-    except ApiError:
-        raise
     except UnidentifiedImageError:
         raise invalid("invalid_image", field, "is not a decodable JPEG/PNG") from None
     except (
@@ -80,7 +57,47 @@ def decode_image(
         Image.DecompressionBombWarning,
     ) as exc:
         raise invalid("invalid_image", field, f"is not a decodable JPEG/PNG ({exc})") from None
-    return np.asarray(rgb, dtype=np.uint8)
+    if image.format not in IMAGE_FORMATS:
+        raise invalid("invalid_image", field, f"is {image.format}, expected one of {IMAGE_FORMATS}")
+    width, height = image.size
+    if width * height > max_pixels:
+        raise invalid(
+            "invalid_image",
+            field,
+            f"is {width}×{height} pixels, more than the limit of {max_pixels}",
+        )
+    return image
+
+
+def load_image(
+    image: Image.Image,
+    field: str,
+    camera: CameraConfig | None = None,
+    reduction: int | None = None,
+) -> np.ndarray:
+    """Decode an opened image's pixels to RGB uint8 [H, W, 3]; with ``camera`` a JPEG decodes
+    at ``reduction`` (:func:`artemis.core.features.camera_array`, the training path's
+    decoder too)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            if camera is not None:
+                return features.camera_array(image, camera, reduction)
+            return np.asarray(image.convert("RGB"), dtype=np.uint8)
+    except (
+        OSError,
+        ValueError,
+        Image.DecompressionBombError,
+        Image.DecompressionBombWarning,
+    ) as exc:
+        raise invalid("invalid_image", field, f"is not a decodable JPEG/PNG ({exc})") from None
+
+
+def decode_image(
+    text: str, field: str, max_pixels: int, camera: CameraConfig | None = None
+) -> np.ndarray:
+    """A base64 JPEG or PNG → RGB uint8 array [H, W, 3] (see :func:`load_image`)."""
+    return load_image(open_image(text, field, max_pixels), field, camera)
 
 
 def decode_cameras(
@@ -90,8 +107,13 @@ def decode_cameras(
     camera: CameraConfig | None = None,
     pool: Executor | None = None,
 ) -> dict[str, np.ndarray]:
-    """Every expected camera decoded (on ``pool`` in parallel where given: Pillow releases
-    the GIL while it decodes); missing or unknown names are errors."""
+    """Every expected camera decoded; missing or unknown names are errors.
+
+    The headers are read first, so that all cameras decode at one JPEG reduction
+    (:func:`artemis.core.features.common_reduction`: a PNG among JPEGs keeps them all at
+    full size); the pixels then decode on ``pool`` in parallel where given (Pillow releases
+    the GIL while it decodes).
+    """
     missing = [name for name in expected if name not in cameras]
     if missing:
         raise invalid("missing_camera", "cameras", f"missing {missing}; expected {list(expected)}")
@@ -100,10 +122,13 @@ def decode_cameras(
         raise invalid(
             "unknown_camera", "cameras", f"unknown {name_list(unknown)}; expected {list(expected)}"
         )
-    args = [(cameras[name], f"cameras.{name}", max_pixels, camera) for name in expected]
+    fields = {name: f"cameras.{name}" for name in expected}
+    images = {name: open_image(cameras[name], fields[name], max_pixels) for name in expected}
+    reduction = features.common_reduction(images.values(), camera) if camera else None
+    args = [(images[name], fields[name], camera, reduction) for name in expected]
     if pool is None:
-        return {name: decode_image(*a) for name, a in zip(expected, args, strict=True)}
-    futures = [pool.submit(decode_image, *a) for a in args]
+        return {name: load_image(*a) for name, a in zip(expected, args, strict=True)}
+    futures = [pool.submit(load_image, *a) for a in args]
     return {name: f.result() for name, f in zip(expected, futures, strict=True)}
 
 

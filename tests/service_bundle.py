@@ -155,16 +155,15 @@ def load_scene(
 ) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, Any]]:
     """The scene's decoded RGB images (as the features of ``camera`` decode them, e.g. a JPEG
     at a reduced scale; full size without it), points [N, 6] and ego state."""
-    from artemis.core.features import camera_array
+    from artemis.core.features import camera_arrays
 
-    images = {}
-    for name in CAMERAS:
-        with Image.open(folder / f"{name.upper()}.jpg") as image:
-            images[name] = (
-                camera_array(image, camera)
-                if camera is not None
-                else np.asarray(image.convert("RGB"))
-            )
+    opened = {name: Image.open(folder / f"{name.upper()}.jpg") for name in CAMERAS}
+    if camera is not None:
+        images = camera_arrays(opened, camera)
+    else:
+        images = {name: np.asarray(image.convert("RGB")) for name, image in opened.items()}
+    for image in opened.values():
+        image.close()
     return images, scene_points(folder), json.loads((folder / "ego.json").read_text())
 
 

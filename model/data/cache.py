@@ -77,7 +77,7 @@ def compute_features(scene: Any, cfg: FeatureConfig) -> dict[str, np.ndarray]:
     from artemis.core import features
 
     i = scene.current_index
-    images = {name: scene.camera_image(i, name, cfg.camera) for name in cfg.camera.cameras}
+    images = scene.camera_images(i, cfg.camera.cameras, cfg.camera)
     points = np.asarray(scene.lidar_points(i), dtype=np.float32)
     velocity, acceleration, command = scene.ego_status()
     return {

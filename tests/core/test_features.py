@@ -202,3 +202,31 @@ def test_an_exact_size_stitch_equals_the_interpolating_path() -> None:
     ]
     expected = resize_bilinear(np.concatenate(crops, axis=1), 256, 1024) / 255.0
     np.testing.assert_allclose(fast, expected.transpose(2, 0, 1), atol=1e-7)
+
+
+def test_one_frame_decodes_at_one_reduction_even_with_a_png_among_jpegs() -> None:
+    """The fuzzer's find: draft-decoded JPEGs beside a full-size PNG differed in size. All
+    cameras of a frame share the smallest reduction any of them allows (a PNG: 1)."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    from artemis.core.features import camera_arrays, common_reduction
+    from artemis.service.decode import decode_cameras
+
+    cfg = CameraConfig()
+    jpeg = _scene_jpeg(1920, 1080)
+    png = io.BytesIO()
+    Image.open(io.BytesIO(jpeg)).save(png, "PNG")
+    files = {"cam_l0": png.getvalue(), "cam_f0": jpeg, "cam_r0": jpeg}
+    opened = {n: Image.open(io.BytesIO(b)) for n, b in files.items()}
+    assert common_reduction(opened.values(), cfg) == 1
+    assert {a.shape for a in camera_arrays(opened, cfg).values()} == {(1080, 1920, 3)}
+    payload = {n: base64.b64encode(b).decode() for n, b in files.items()}
+    decoded = decode_cameras(payload, cfg.cameras, 4096 * 4096, cfg)
+    assert {a.shape for a in decoded.values()} == {(1080, 1920, 3)}
+    assert stitch_cameras(decoded, cfg).shape == (3, 256, 1024)
+    payload["cam_l0"] = payload["cam_f0"]
+    decoded = decode_cameras(payload, cfg.cameras, 4096 * 4096, cfg)
+    assert {a.shape for a in decoded.values()} == {(270, 480, 3)}

@@ -50,7 +50,7 @@ def test_result_shapes_and_routing(runtime: PlannerRuntime, demo_model) -> None:
     assert (result.topk_indices[..., 0] != result.topk_indices[..., 1]).all()
     assert result.proposals.shape == (3, 5, 8, 3)
     assert result.samples.shape == (3, 2, 8, 3)
-    assert set(result.timings_ms) == {"perception", "decoder", "refinement", "total"}
+    assert set(result.timings_ms) == {"perception", "bev_kv", "decoder", "refinement", "total"}
     again = runtime.plan(camera, lidar, status, proposals=True, samples=2, seed=5)
     np.testing.assert_array_equal(again.samples, result.samples)
     other = runtime.plan(camera, lidar, status, samples=2, seed=6)

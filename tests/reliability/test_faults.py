@@ -24,7 +24,7 @@ from rawhttp import exchange, request_head
 from service_bundle import BundleFiles, plan_body
 from service_server import ROOT, ServerProcess
 
-SLOW_SAMPLES = 128  # with proposals: 134 stacked decoder runs, seconds on 2 cores
+SLOW_SAMPLES = 1024  # with proposals: 1030 stacked decoder runs, over a second on 2 cores
 WAIT_S = 60.0
 
 

@@ -15,7 +15,7 @@ from fuzz import FuzzPass, run_fuzz
 from service_bundle import BundleFiles
 from service_server import serve_until_done
 
-MAX_EXAMPLES = int(os.environ.get("ARTEMIS_FUZZ_EXAMPLES", "60"))
+MAX_EXAMPLES = int(os.environ.get("ARTEMIS_FUZZ_EXAMPLES", "75"))
 MIN_SHARE_200 = 0.2
 
 

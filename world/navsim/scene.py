@@ -234,12 +234,40 @@ class Scene:
         service's decoder, :func:`artemis.core.features.camera_array`)."""
         return read_image(self.camera_path(i, name), camera)
 
+    def camera_images(
+        self, i: int, names: Sequence[str], camera: CameraConfig
+    ) -> dict[str, np.ndarray]:
+        """The cameras ``names`` at frame ``i`` as the features of ``camera`` decode them: at
+        one common JPEG reduction (:func:`artemis.core.features.camera_arrays`, as the
+        service decodes a request)."""
+        paths = {name: self.camera_path(i, name) for name in names}
+        opened: dict[str, Image.Image] = {}
+        try:
+            for name, path in paths.items():
+                opened[name] = _open_image(path)
+            try:
+                return features.camera_arrays(opened, camera)
+            except (OSError, SyntaxError) as exc:
+                raise SensorError(f"{paths}: truncated or unreadable image ({exc})") from exc
+        finally:
+            for image in opened.values():
+                image.close()
+
     def lidar_path(self, i: int) -> Path:
         return self.sensor_root / self._frame(i)["lidar_path"]
 
     def lidar_points(self, i: int | None = None) -> np.ndarray:
         """Merged point cloud ``[6, N]`` of frame ``i`` (default: current), ego frame."""
         return read_pcd(self.lidar_path(self.current_index if i is None else i))
+
+
+def _open_image(path: Path) -> Image.Image:
+    try:
+        return Image.open(path)
+    except FileNotFoundError:
+        raise SensorError(f"{path}: image not found") from None
+    except (OSError, UnidentifiedImageError, SyntaxError) as exc:
+        raise SensorError(f"{path}: truncated or unreadable image ({exc})") from exc
 
 
 def read_image(path: Path, camera: CameraConfig | None = None) -> np.ndarray:
