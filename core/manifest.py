@@ -206,9 +206,10 @@ class ExpertLayout(_Strict):
 
 
 class PrecisionSpec(_Strict):
-    """Numeric precision of the stored graphs per group (``decoder``: every graph of the
-    decoder step and the BEV keys/values); ``method`` says how a reduced-precision graph was
-    made and ``calibration`` what an int8 graph was calibrated on."""
+    """Numeric precision of the stored graphs: ``perception`` that graph, ``decoder`` the
+    expert graphs (the step encoder, head and BEV keys/values stay fp32), ``refinement`` that
+    graph; ``method`` says how a reduced-precision graph was made and ``calibration`` what an
+    int8 graph was calibrated on."""
 
     perception: Precision = "fp32"
     decoder: Precision = "fp32"
