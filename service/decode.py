@@ -24,6 +24,13 @@ from artemis.service.errors import ApiError, name_list
 from artemis.service.image_header import IMAGE_FORMATS, check_image_header
 
 FLOAT_BYTES = 4
+# What Pillow raises for a corrupt, truncated or oversized image, at open or at decode.
+DECODE_ERRORS = (
+    OSError,
+    ValueError,
+    Image.DecompressionBombError,
+    Image.DecompressionBombWarning,
+)
 
 
 def invalid(code: str, field: str, message: str) -> ApiError:
@@ -50,12 +57,7 @@ def open_image(text: str, field: str, max_pixels: int) -> Image.Image:
             image = Image.open(io.BytesIO(data), formats=IMAGE_FORMATS)
     except UnidentifiedImageError:
         raise invalid("invalid_image", field, "is not a decodable JPEG/PNG") from None
-    except (
-        OSError,
-        ValueError,
-        Image.DecompressionBombError,
-        Image.DecompressionBombWarning,
-    ) as exc:
+    except DECODE_ERRORS as exc:
         raise invalid("invalid_image", field, f"is not a decodable JPEG/PNG ({exc})") from None
     if image.format not in IMAGE_FORMATS:
         raise invalid("invalid_image", field, f"is {image.format}, expected one of {IMAGE_FORMATS}")
@@ -84,12 +86,7 @@ def load_image(
             if camera is not None:
                 return features.camera_array(image, camera, reduction)
             return np.asarray(image.convert("RGB"), dtype=np.uint8)
-    except (
-        OSError,
-        ValueError,
-        Image.DecompressionBombError,
-        Image.DecompressionBombWarning,
-    ) as exc:
+    except DECODE_ERRORS as exc:
         raise invalid("invalid_image", field, f"is not a decodable JPEG/PNG ({exc})") from None
 
 

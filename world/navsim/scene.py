@@ -228,11 +228,9 @@ class Scene:
             raise SensorError(f"scene {self.token}: frame {i} has no {key} data_path")
         return self.sensor_root / cams[key]["data_path"]
 
-    def camera_image(self, i: int, name: str, camera: CameraConfig | None = None) -> np.ndarray:
-        """RGB uint8 ``[H, W, 3]`` of camera ``name`` ("CAM_F0" or "cam_f0") at frame ``i``;
-        with ``camera`` a JPEG decodes at the reduced size those features need (the
-        service's decoder, :func:`artemis.core.features.camera_array`)."""
-        return read_image(self.camera_path(i, name), camera)
+    def camera_image(self, i: int, name: str) -> np.ndarray:
+        """RGB uint8 ``[H, W, 3]`` of camera ``name`` ("CAM_F0" or "cam_f0") at frame ``i``."""
+        return read_image(self.camera_path(i, name))
 
     def camera_images(
         self, i: int, names: Sequence[str], camera: CameraConfig
@@ -270,13 +268,10 @@ def _open_image(path: Path) -> Image.Image:
         raise SensorError(f"{path}: truncated or unreadable image ({exc})") from exc
 
 
-def read_image(path: Path, camera: CameraConfig | None = None) -> np.ndarray:
-    """Decode an image file to RGB uint8 ``[H, W, 3]`` (at the reduced size ``camera``'s
-    features need, where given); truncated or missing files name the path."""
+def read_image(path: Path) -> np.ndarray:
+    """Decode an image file to RGB uint8 ``[H, W, 3]``; truncated or missing files name the path."""
     try:
         with Image.open(path) as img:
-            if camera is not None:
-                return features.camera_array(img, camera)
             img.load()
             return np.asarray(img.convert("RGB"))
     except FileNotFoundError:
