@@ -18,9 +18,6 @@ import io
 import json
 import os
 import platform
-import signal
-import socket
-import subprocess
 import sys
 import threading
 import time
@@ -29,6 +26,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+from http_server import run_clients, running
 from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,45 +51,6 @@ def scene_body(seed: int = 0, points: int = 4000) -> dict[str, Any]:
     }
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def start_server(bundle: Path, env: dict[str, str]) -> tuple[subprocess.Popen, str]:
-    port = free_port()
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "artemis.cli",
-            "serve",
-            "--bundle",
-            str(bundle),
-            "--port",
-            str(port),
-        ],
-        cwd=ROOT,
-        env={**os.environ, **env},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/readyz", timeout=5).status_code == 200:
-                return process, url
-        except httpx.TransportError:
-            pass
-        if process.poll() is not None:
-            raise RuntimeError(f"server exited with {process.returncode}")
-        time.sleep(0.1)
-    process.kill()
-    raise TimeoutError("server did not become ready")
-
-
 def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.array(values), q)) if values else float("nan")
 
@@ -114,13 +73,7 @@ def run_load(url: str, body: dict[str, Any], clients: int, requests: int) -> dic
                     if response.status_code == 200:
                         latencies.append(elapsed)
 
-    threads = [threading.Thread(target=client) for _ in range(clients)]
-    start = time.perf_counter()
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    wall = time.perf_counter() - start
+    wall = run_clients(client, clients)
     return {
         "clients": clients,
         "requests": clients * requests,
@@ -138,17 +91,15 @@ def run_load(url: str, body: dict[str, Any], clients: int, requests: int) -> dic
 def bench_mode(
     bundle: Path, env: dict[str, str], body: dict[str, Any], args: argparse.Namespace
 ) -> dict[str, Any]:
-    process, url = start_server(bundle, env)
-    try:
+    command = [sys.executable, "-m", "artemis.cli", "serve", "--bundle", str(bundle)]
+    with running([*command, "--port", "{port}"], env) as server:
+        url = server["url"]
         run_load(url, body, 1, 2)  # warm caches and connections
         return {
             "settings": env,
             "sequential": run_load(url, body, 1, args.requests),
             "concurrent": run_load(url, body, args.clients, args.requests),
         }
-    finally:
-        process.send_signal(signal.SIGTERM)
-        process.wait(60)
 
 
 def main(argv: list[str] | None = None) -> int:

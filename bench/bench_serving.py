@@ -22,11 +22,7 @@ from __future__ import annotations
 import argparse
 import base64
 import io
-import os
-import signal
-import socket
 import statistics
-import subprocess
 import tempfile
 import threading
 import time
@@ -36,6 +32,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+from http_server import run_clients, running
 from PIL import Image
 from results_io import emit, machine
 
@@ -95,54 +92,17 @@ def scene_payload(width: int, height: int, points: int, seed: int = 4) -> dict[s
     }
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def start(server: Server) -> tuple[subprocess.Popen, str, float]:
-    port = free_port()
-    started = time.perf_counter()
-    process = subprocess.Popen(
-        [
-            server.python,
-            "-m",
-            "artemis.cli",
-            "serve",
-            "--bundle",
-            server.bundle,
-            "--port",
-            str(port),
-        ],
-        cwd=ROOT,
-        env={**os.environ, "ARTEMIS_LOG_LEVEL": "warning", **server.env},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/readyz", timeout=5).status_code == 200:
-                return process, url, time.perf_counter() - started
-        except httpx.TransportError:
-            pass
-        if process.poll() is not None:
-            raise RuntimeError(
-                f"{server.name}: exited {process.returncode}: {process.stderr.read()[-2000:]!r}"
-            )
-        time.sleep(0.2)
-    process.kill()
-    raise TimeoutError(f"{server.name} did not become ready")
-
-
-def stop(process: subprocess.Popen) -> None:
-    process.send_signal(signal.SIGTERM)
-    try:
-        process.wait(timeout=60)
-    except subprocess.TimeoutExpired:
-        process.kill()
+def serve_command(server: Server) -> list[str]:
+    return [
+        server.python,
+        "-m",
+        "artemis.cli",
+        "serve",
+        "--bundle",
+        server.bundle,
+        "--port",
+        "{port}",
+    ]
 
 
 def sequential(url: str, body: dict[str, Any], requests: int) -> dict[str, Any]:
@@ -169,13 +129,7 @@ def concurrent(url: str, body: dict[str, Any], clients: int, requests: int) -> d
                 with lock:
                     statuses[code] = statuses.get(code, 0) + 1
 
-    threads = [threading.Thread(target=client) for _ in range(clients)]
-    start = time.perf_counter()
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    wall = time.perf_counter() - start
+    wall = run_clients(client, clients)
     return {
         "clients": clients,
         "statuses": statuses,
@@ -221,10 +175,10 @@ def main() -> None:
     }
     for _ in range(args.passes):
         for server in args.server:
-            process, url, ready_s = start(server)
-            try:
-                entry = raw[server.name]
-                entry["ready_s"].append(round(ready_s, 2))
+            env = {"ARTEMIS_LOG_LEVEL": "warning", **server.env}
+            with running(serve_command(server), env, timeout_s=300) as started:
+                url, entry = started["url"], raw[server.name]
+                entry["ready_s"].append(started["ready_s"])
                 entry["model"] = httpx.get(url + "/model", timeout=30).json().get("serving")
                 entry["off"].append(sequential(url, body, args.requests))
                 entry["on"].append(sequential(url, with_proposals, args.requests))
@@ -232,8 +186,6 @@ def main() -> None:
                     entry["concurrency"].append(
                         concurrent(url, body, clients, args.concurrent_requests)
                     )
-            finally:
-                stop(process)
     servers = {}
     for server in args.server:
         entry = raw[server.name]

@@ -15,13 +15,20 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import httpx
-from http_server import ROOT, latency_summary, load_average, machine, running, write_report
+from http_server import (
+    ROOT,
+    latency_summary,
+    load_average,
+    machine,
+    run_clients,
+    running,
+    write_report,
+)
 
 from artemis_client import request_from_folder
 
@@ -49,13 +56,7 @@ def health_throughput(url: str, clients: int, requests: int) -> float:
             for _ in range(requests):
                 session.get("/healthz").raise_for_status()
 
-    threads = [threading.Thread(target=client) for _ in range(clients)]
-    start = time.perf_counter()
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    return clients * requests / (time.perf_counter() - start)
+    return clients * requests / run_clients(client, clients)
 
 
 def measure(stack: str, body: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:

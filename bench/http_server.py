@@ -1,21 +1,24 @@
 """Shared by the HTTP benchmarks: start a server process on a free port, wait until ready,
-stop it; latency percentiles; the machine's state (a shared 2-core machine: load recorded)."""
+stop it; concurrent clients; latency percentiles; the machine's state (``results_io``)."""
 
 from __future__ import annotations
 
 import json
 import os
-import platform
 import signal
 import socket
 import subprocess
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
 import numpy as np
+from results_io import machine
+
+__all__ = ["machine"]  # re-exported: one description of the machine for every benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,14 +34,15 @@ def load_average() -> list[float]:
     return [float(v) for v in Path("/proc/loadavg").read_text().split()[:3]]
 
 
-def machine() -> dict:
-    return {
-        "cpus": os.cpu_count(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "note": "shared 2-core development machine: other jobs ran beside the benchmark, so "
-        "compare the figures of one run with each other, not with other runs",
-    }
+def run_clients(client: Callable[[], None], clients: int) -> float:
+    """Run ``client`` in ``clients`` threads at once; the wall time in seconds."""
+    threads = [threading.Thread(target=client) for _ in range(clients)]
+    start = time.perf_counter()
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return time.perf_counter() - start
 
 
 @contextmanager

@@ -14,6 +14,9 @@ def machine() -> dict[str, Any]:
     return {
         "cpus": os.cpu_count(),
         "platform": platform.platform(),
+        "python": platform.python_version(),
+        "note": "shared 2-core development machine: other jobs ran beside the benchmark, so "
+        "compare the figures of one run with each other, not with other runs",
         "load_avg_start": list(os.getloadavg()),
     }
 
