@@ -31,7 +31,6 @@ import io
 import logging
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -139,14 +138,6 @@ def expert_names(num_private: int, num_shared: int) -> tuple[str, ...]:
     )
 
 
-@dataclass(frozen=True)
-class ExampleInputs:
-    """Example tensors per graph (shapes from the model's config); perception's outputs feed
-    the later graphs, as in the runtime."""
-
-    graphs: dict[str, tuple[Tensor, ...]]
-
-
 def export_model(model: nn.Module) -> nn.Module:
     """A deep copy in eval mode whose planner attention holds separate query and key/value
     projections (:func:`artemis.model.attention.unpack_attention`): no weight is sliced at
@@ -177,8 +168,9 @@ def check_exportable(model: nn.Module) -> None:
         )
 
 
-def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> ExampleInputs:
-    """Random inputs of the right shapes; perception's outputs feed the later graphs.
+def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> dict[str, tuple[Tensor, ...]]:
+    """Example tensors per graph (shapes from the model's config); perception's outputs feed
+    the later graphs, as in the runtime.
 
     The decoder examples are at step 1 (2 filled slots) so that no dimension is 1, which
     torch.export would specialise.
@@ -206,7 +198,7 @@ def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> ExampleInput
     }
     for index, name in enumerate(expert_modules(model)):
         graphs[name] = (context, bev_keys[:, index], bev_values[:, index])
-    return ExampleInputs(graphs=graphs)
+    return graphs
 
 
 @contextlib.contextmanager
@@ -302,7 +294,7 @@ def graph_wrappers(model: nn.Module) -> dict[str, nn.Module]:
 def export_graphs(model: nn.Module, out_dir: Path, opset: int = DEFAULT_OPSET) -> dict[str, Path]:
     """Write every graph of the bundle as ``<name>.onnx`` into ``out_dir``."""
     model = export_model(model)
-    examples = example_inputs(model).graphs
+    examples = example_inputs(model)
     out_dir.mkdir(parents=True, exist_ok=True)
     steps = model.planner.config.num_steps
     paths: dict[str, Path] = {}

@@ -43,7 +43,7 @@ for name in [n for n, _ in model.named_parameters() if n.startswith("planner.") 
 missing, unexpected = model.load_state_dict(state, strict=False)
 assert not unexpected, unexpected
 model = export_model(model)
-examples = example_inputs(model).graphs
+examples = example_inputs(model)
 out.mkdir(parents=True)
 for graph, wrapper in graph_wrappers(model).items():
     if graph in ("perception", "refinement"):
