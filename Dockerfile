@@ -15,6 +15,7 @@ COPY world ./world
 COPY model ./model
 COPY export ./export
 COPY service ./service
+COPY navsim_agent ./navsim_agent
 RUN python -m venv /opt/venv \
  && /opt/venv/bin/pip install --quiet ".[${SERVE_EXTRA}]" \
  && /opt/venv/bin/python -c "import importlib.util as u, sys; sys.exit(u.find_spec('torch') is not None)"

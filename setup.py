@@ -11,6 +11,7 @@ FOLDERS = {
     "model": "artemis.model",
     "export": "artemis.export",
     "service": "artemis.service",
+    "navsim_agent": "artemis.navsim_agent",
 }
 
 # An editable install of this mapping uses setuptools' import finder, which notes that a
@@ -26,5 +27,10 @@ for folder, name in FOLDERS.items():
     packages += [f"{name}.{sub}" for sub in find_packages(folder)]
 
 setup(
-    packages=packages, package_dir=package_dir, package_data={"artemis.model": ["configs/*.json"]}
+    packages=packages,
+    package_dir=package_dir,
+    package_data={
+        "artemis.model": ["configs/*.json"],
+        "artemis.navsim_agent.config.agent": ["*.yaml"],
+    },
 )

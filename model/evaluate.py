@@ -99,7 +99,7 @@ def _url_planner(url: str, api_key: str | None) -> tuple[Callable[[list[Scene]],
             builder.lidar(scene.lidar_path(scene.current_index))
             builder.options(proposals=False)
             response = client.plan(builder.build())
-            out.append(response.trajectory_array()[:, 1:])
+            out.append(response.trajectory_array())
         return np.asarray(out, dtype=np.float64)
 
     return plan, f"url:{url}"

@@ -1,5 +1,5 @@
 """The layering of the README's folder table: core, world and service never import torch, the
-model or the exporter."""
+model or the exporter; only the NAVSIM agent module imports the NAVSIM devkit."""
 
 from __future__ import annotations
 
@@ -15,7 +15,20 @@ FORBIDDEN = {
     "core": ("torch", "artemis.model", "artemis.export", "artemis.service", "onnx"),
     "world": ("torch", "artemis.model", "artemis.export", "artemis.service"),
     "service": ("torch", "artemis.model", "artemis.export", "onnx"),
+    "navsim_agent": ("torch", "artemis.model", "artemis.export", "onnx"),
 }
+DEVKIT = ("navsim", "nuplan")
+DEVKIT_MODULE = ROOT / "navsim_agent" / "agent.py"
+PROJECT_FOLDERS = (
+    "artemis",
+    "core",
+    "world",
+    "model",
+    "export",
+    "service",
+    "navsim_agent",
+    "clients",
+)
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -44,6 +57,19 @@ def test_layer_imports_are_allowed(layer: str) -> None:
             if violates(module, FORBIDDEN[layer])
         ]
     assert not bad, "forbidden imports:\n" + "\n".join(bad)
+
+
+def test_only_the_agent_module_imports_the_navsim_devkit() -> None:
+    bad = [
+        f"{path.relative_to(ROOT)}: {module}"
+        for folder in PROJECT_FOLDERS
+        for path in sorted((ROOT / folder).rglob("*.py"))
+        if path != DEVKIT_MODULE
+        for module in sorted(imported_modules(path))
+        if violates(module, DEVKIT)
+    ]
+    assert not bad, "the NAVSIM devkit imported outside navsim_agent/agent.py:\n" + "\n".join(bad)
+    assert any(violates(m, DEVKIT) for m in imported_modules(DEVKIT_MODULE))
 
 
 def test_checker_catches_a_torch_import(tmp_path: Path) -> None:

@@ -16,6 +16,7 @@ import numpy as np
 from artemis_client.models import DrivingCommand, EgoIn, LidarIn, OptionsIn, PlanRequest
 
 CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
+IMAGE_FORMATS = ("JPEG", "PNG")  # what the service decodes
 COMMANDS: tuple[DrivingCommand, ...] = ("left", "straight", "right", "unknown")
 _PCD_TYPES = {
     ("F", 4): "<f4",
@@ -30,7 +31,12 @@ _PCD_TYPES = {
 
 
 def encode_image(image: Any, fmt: str = "JPEG", quality: int = 95) -> str:
-    """Base64 of an image given as encoded bytes, a file path, a PIL image or an HxWx3 uint8 array."""
+    """Base64 of an image given as encoded bytes, a file path, a PIL image or an HxWx3 uint8 array.
+
+    Arrays and PIL images are encoded as ``fmt``: JPEG at ``quality`` (small, lossy) or PNG
+    (lossless, at zlib level 1: the server then sees exactly the pixels given). Bytes and files
+    are sent as they are.
+    """
     if isinstance(image, bytes | bytearray):
         return base64.b64encode(bytes(image)).decode("ascii")
     if isinstance(image, str | Path):
@@ -44,7 +50,11 @@ def encode_image(image: Any, fmt: str = "JPEG", quality: int = 95) -> str:
             raise ValueError(f"camera arrays must be HxWx3 uint8, got {image.shape} {image.dtype}")
         image = Image.fromarray(image)
     buffer = io.BytesIO()
-    image.convert("RGB").save(buffer, format=fmt, quality=quality)
+    fmt = fmt.upper()
+    if fmt not in IMAGE_FORMATS:
+        raise ValueError(f"image format {fmt!r} is not one of {IMAGE_FORMATS}")
+    options = {"quality": quality} if fmt == "JPEG" else {"compress_level": 1}
+    image.convert("RGB").save(buffer, format=fmt, **options)
     return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
@@ -130,13 +140,14 @@ class PlanRequestBuilder:
         )
         return self
 
-    def camera(self, name: str, image: Any) -> PlanRequestBuilder:
-        self._cameras[name] = encode_image(image)
+    def camera(self, name: str, image: Any, fmt: str = "JPEG") -> PlanRequestBuilder:
+        """One camera; ``fmt`` (JPEG or PNG) encodes arrays and PIL images (see encode_image)."""
+        self._cameras[name] = encode_image(image, fmt)
         return self
 
-    def cameras(self, images: Mapping[str, Any]) -> PlanRequestBuilder:
+    def cameras(self, images: Mapping[str, Any], fmt: str = "JPEG") -> PlanRequestBuilder:
         for name, image in images.items():
-            self.camera(name, image)
+            self.camera(name, image, fmt)
         return self
 
     def lidar(self, points: np.ndarray | str | Path) -> PlanRequestBuilder:

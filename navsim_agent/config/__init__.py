@@ -1,0 +1,1 @@
+"""Hydra configs for the NAVSIM devkit: ``agent/artemis_agent.yaml`` (``agent=artemis_agent``)."""

@@ -1,0 +1,1 @@
+"""The hydra ``agent`` group: ``artemis_agent.yaml``."""
