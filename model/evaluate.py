@@ -6,11 +6,14 @@ split), ``--trajectories FILE`` ({token: [[x, y, heading] × 8]}, current ego fr
 ``--checkpoint FILE`` (the PyTorch ARTEMIS model), ``--bundle DIR`` (onnxruntime, as the
 service runs it) or ``--url URL`` (a running service, through the artemis_client SDK). Model
 planners plan every token first in this process; the poses are then scored in parallel.
+``--by scenario`` also breaks every score down by the split's scenario labels (layout,
+manoeuvre, events; ``world/scenarios.py``) into ``by_scenario.json`` and a printed table.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -42,6 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache", type=Path, default=None, help="metric cache folder (reused)")
     p.add_argument("--train-split", default=None, help="ego-mlp training split (default --split)")
     p.add_argument("--api-key", default=None, help="--url: API key")
+    p.add_argument(
+        "--by",
+        choices=("scenario",),
+        default=None,
+        help="also break the scores down by scenario label (synthetic splits carry them)",
+    )
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -134,6 +143,15 @@ def _model_planner(args: argparse.Namespace, tokens: Sequence[str]) -> Trajector
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     cfg = ScoringConfig()
+    labels = None
+    if args.by == "scenario":
+        from artemis.world.scoring.breakdown import NoScenarioLabels, split_token_labels
+
+        try:
+            labels = split_token_labels(args.data, args.split, NAVTEST_FILTER)
+        except NoScenarioLabels as exc:
+            print(f"artemis eval: {exc}", file=sys.stderr)
+            return 2
     tasks = select_tokens(args.data, args.split, NAVTEST_FILTER, args.max_tokens)
     tokens = [t for _, t in tasks]
     if args.planner in BUILTIN:
@@ -163,5 +181,12 @@ def main(argv: list[str] | None = None) -> int:
     print(summary_table(result.summary, f"{planner.name} on {args.split}"))
     for token, error in result.summary["invalid"].items():
         print(f"invalid token {token}: {error}")
+    if labels is not None:
+        from artemis.world.scoring.breakdown import breakdown, breakdown_table, write_breakdown
+
+        entries = breakdown(result.rows, labels)
+        meta = {"planner": planner.name, "data": str(args.data), "split": args.split}
+        write_breakdown(args.out, entries, meta)
+        print(breakdown_table(entries))
     print(f"results: {args.out}")
     return 0 if result.summary["valid"] else 1

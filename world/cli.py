@@ -30,6 +30,33 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _cameras(text: str) -> tuple[str, ...]:
+    from artemis.world.synthetic.config import CAMERA_YAW_DEG
+
+    names = tuple(n.strip().upper() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in CAMERA_YAW_DEG]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"--cameras: {', '.join(unknown) or 'none given'}; expected names among "
+            f"{','.join(CAMERA_YAW_DEG)}"
+        )
+    return names
+
+
+def _weights(text: str) -> dict[str, float]:
+    """``cross=2,roundabout,merge=0.5`` → {name: weight}; a bare name weighs 1."""
+    out: dict[str, float] = {}
+    for item in (i.strip() for i in text.split(",") if i.strip()):
+        name, _, value = item.partition("=")
+        try:
+            out[name.strip()] = float(value) if value else 1.0
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"{item!r}: expected NAME or NAME=WEIGHT") from exc
+    if not out:
+        raise argparse.ArgumentTypeError("expected NAME[=WEIGHT],...")
+    return out
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="artemis world", description="synthetic NAVSIM-format world")
     sub = p.add_subparsers(dest="action", required=True)
@@ -39,7 +66,31 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--scenes", required=True, type=int, help="number of logs to generate")
     g.add_argument("--seed", required=True, type=int, help="seed (distinct per split)")
     g.add_argument(
-        "--image-size", type=_size, default=None, help="raw camera size WxH (default 640x360)"
+        "--image-size",
+        type=_size,
+        default=None,
+        help="raw camera size WxH (default 640x360; 1920x1080 is NAVSIM's native size)",
+    )
+    g.add_argument(
+        "--cameras",
+        type=_cameras,
+        default=None,
+        help="cameras to render, e.g. CAM_F0,CAM_L0,CAM_R0 (default: all 8; the logs list all "
+        "8 and give the others no data_path)",
+    )
+    g.add_argument(
+        "--layouts",
+        type=_weights,
+        default=None,
+        help="scenario mix: road layouts and weights, e.g. cross=2,roundabout,t_junction "
+        "(unnamed layouts are not drawn; default: all six, uniformly)",
+    )
+    g.add_argument(
+        "--turns",
+        type=_weights,
+        default=None,
+        help="scenario mix: the ego's turn at junctions, e.g. left=1,right=1,straight=0.5 "
+        "(default: uniform over the exits)",
     )
     g.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     g.add_argument(
@@ -77,6 +128,14 @@ def generate(args: argparse.Namespace) -> int:
     cfg = WorldConfig()
     if args.image_size:
         cfg = cfg.with_image_size(*args.image_size)
+    if args.cameras:
+        cfg = cfg.with_cameras(args.cameras)
+    if args.layouts or args.turns:
+        try:
+            cfg = cfg.with_mix(args.layouts, args.turns)
+        except ValueError as exc:
+            print(f"artemis world generate: {exc}", file=sys.stderr)
+            return 2
     bar = tqdm(total=args.scenes, desc=f"world {args.split}", unit="log")
     tokens = 0
     for summary in generate_split(

@@ -13,6 +13,7 @@ import re
 import shutil
 import socket
 import subprocess
+import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -26,8 +27,12 @@ import pytest
 from artemis.demo import plan_scene
 from artemis_client import ArtemisClient, request_from_folder
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from service_bundle import scene_files
+
 ROOT = Path(__file__).resolve().parents[2]
-EXAMPLE = ROOT / "examples" / "scene"
+NATIVE_SIZE = (1920, 1080)  # what a NAVSIM client sends
 MAX_ADDED_MB = 150.0  # the image may weigh at most its base + this (MB = 10^6 bytes)
 MAX_READY_S = 3.0  # from the started container to /readyz 200
 HOST_ATOL = 1e-3  # the image's onnxruntime may be another build than the host's
@@ -155,7 +160,9 @@ def wait_ready(url: str, timeout_s: float) -> float:
     raise TimeoutError(f"{url} not ready after {timeout_s} s")
 
 
-def test_container_serves_like_the_host_and_stops_cleanly(engine: Engine, image: str) -> None:
+def test_container_serves_like_the_host_and_stops_cleanly(
+    engine: Engine, image: str, tmp_path: Path
+) -> None:
     port = free_port()
     started = engine(
         "run",
@@ -177,10 +184,11 @@ def test_container_serves_like_the_host_and_stops_cleanly(engine: Engine, image:
     print(f"\ncontainer ready {ready_s:.2f} s after it started")
     assert ready_s <= MAX_READY_S, f"start-up to ready took {ready_s:.2f} s"
 
-    request = request_from_folder(EXAMPLE).options(proposals=True, perception=True)
+    scene = scene_files(tmp_path, image_size=NATIVE_SIZE)
+    request = request_from_folder(scene).options(proposals=True, perception=True)
     with ArtemisClient(url, timeout_s=60) as client:
         plan = client.plan(request)
-    _, host = plan_scene(ROOT / "bundles" / "artemis-demo", EXAMPLE, threads=1)
+    _, host = plan_scene(ROOT / "bundles" / "artemis-demo", scene, threads=1)
     np.testing.assert_allclose(plan.trajectory_array(), host.trajectory_array(), atol=HOST_ATOL)
     assert len(plan.proposals) == len(plan.routing[0].weights) == 5
     assert plan.perception is not None

@@ -14,6 +14,7 @@ import math
 import os
 import subprocess
 from pathlib import Path
+from typing import Any
 
 ENV_VAR = "ARTEMIS_NAVSIM_PYTHON"
 SKIP_REASON = (
@@ -36,6 +37,30 @@ poses = {}
 for stage in submission["first_stage_predictions"]:
     poses.update({token: t.poses.tolist() for token, t in stage.items()})
 json.dump(poses, sys.stdout)
+"""
+
+# Open every sensor of every token with the devkit's loader and all 8 cameras requested.
+OPEN_ALL_SENSORS = """
+import json, sys
+from pathlib import Path
+from navsim.common.dataclasses import SceneFilter, SensorConfig
+from navsim.common.dataloader import SceneLoader
+root, split = Path(sys.argv[1]), sys.argv[2]
+loader = SceneLoader(
+    data_path=root / "navsim_logs" / split,
+    original_sensor_path=root / "sensor_blobs" / split,
+    scene_filter=SceneFilter(num_history_frames=4, num_future_frames=10, frame_interval=1),
+    sensor_config=SensorConfig.build_all_sensors(),
+)
+names = ("cam_f0", "cam_l0", "cam_l1", "cam_l2", "cam_r0", "cam_r1", "cam_r2", "cam_b0")
+shapes, points = set(), []
+for token in loader.tokens:
+    agent_input = loader.get_agent_input_from_token(token)
+    for cameras in agent_input.cameras:
+        shapes |= {getattr(cameras, name).image.shape for name in names}
+    points += [lidar.lidar_pc.shape for lidar in agent_input.lidars]
+json.dump({"tokens": len(loader.tokens), "image_shapes": sorted(shapes),
+           "lidar_fields": sorted({p[0] for p in points}), "frames": len(points)}, sys.stdout)
 """
 
 
@@ -101,6 +126,23 @@ class OfficialDevkit:
             raise RuntimeError(f"{script} ({name}) failed with {result.returncode}:\n{log[-4000:]}")
         return log
 
+    def python_json(self, code: str, *args: str) -> Any:
+        """Run ``code`` with the devkit's python and ``args``; parse what it prints as JSON."""
+        result = subprocess.run(
+            [str(self.python), "-c", code, *args],
+            capture_output=True,
+            text=True,
+            env=self.env(),
+            timeout=TIMEOUT_S,
+        )
+        if result.returncode != 0:
+            raise RuntimeError(f"the devkit's python failed:\n{result.stderr[-4000:]}")
+        return json.loads(result.stdout)
+
+    def open_all_sensors(self) -> dict:
+        """What the devkit's SceneLoader reads with ``SensorConfig.build_all_sensors()``."""
+        return self.python_json(OPEN_ALL_SENSORS, str(self.data), self.split)
+
     def cache(self) -> None:
         self.run("run_metric_caching.py", "metric_caching")
 
@@ -142,16 +184,7 @@ class OfficialDevkit:
             "country=ci",
             *agent,
         )
-        result = subprocess.run(
-            [str(self.python), "-c", SUBMISSION_TO_JSON, str(out / "submission.pkl")],
-            capture_output=True,
-            text=True,
-            env=self.env(),
-            timeout=TIMEOUT_S,
-        )
-        if result.returncode != 0:
-            raise RuntimeError(f"reading {out / 'submission.pkl'} failed:\n{result.stderr}")
-        return json.loads(result.stdout)
+        return self.python_json(SUBMISSION_TO_JSON, str(out / "submission.pkl"))
 
 
 def artemis_agent(**params: str) -> tuple[str, ...]:

@@ -34,6 +34,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.skipif(PYTHON is None, reason=SKIP_R
 SPLIT = "navsim_agent_ci"
 LOGS = 2
 SEED = 1717
+IMAGE_SIZE = (1920, 1080)  # NAVSIM's native camera size, all 8 cameras
 BUNDLE = default_bundle_dir()
 SCORE_TOL = 1e-3
 POSE_TOL_M = 1e-4
@@ -67,18 +68,9 @@ def workdir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def devkit(workdir: Path) -> OfficialDevkit:
     data = workdir / "data"
-    _artemis(
-        "world",
-        "generate",
-        "--out",
-        str(data),
-        "--split",
-        SPLIT,
-        "--scenes",
-        str(LOGS),
-        "--seed",
-        str(SEED),
-    )
+    size = "x".join(map(str, IMAGE_SIZE))
+    generate = ["world", "generate", "--out", str(data), "--split", SPLIT, "--image-size", size]
+    _artemis(*generate, "--scenes", str(LOGS), "--seed", str(SEED))
     kit = OfficialDevkit(PYTHON, data, SPLIT, workdir / "exp", workdir / "logs")
     kit.cache()
     return kit
@@ -104,6 +96,13 @@ def ours(devkit: OfficialDevkit, name: str, *source: str) -> dict[str, dict[str,
         *source,
     )
     return json.loads((out / "results.json").read_text())["tokens"]
+
+
+def test_the_official_loader_opens_every_sensor_of_the_split(devkit, official_human) -> None:
+    opened = devkit.open_all_sensors()
+    assert opened["tokens"] == len(official_human) > 0
+    assert opened["image_shapes"] == [[IMAGE_SIZE[1], IMAGE_SIZE[0], 3]]
+    assert opened["lidar_fields"] == [6] and opened["frames"] == 4 * opened["tokens"]
 
 
 def assert_scores_agree(official: dict, mine: dict) -> None:

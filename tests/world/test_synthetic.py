@@ -266,3 +266,78 @@ def test_world_show_writes_a_png(
         )
         == 2
     )
+
+
+def _listed_files(root: Path, split: str) -> tuple[list[Path], list[str]]:
+    """Every sensor file the split's logs list, and the cameras listed without a file."""
+    blobs = root / "sensor_blobs" / split
+    files, unlisted = [], []
+    for pkl in sorted((root / "navsim_logs" / split).glob("*.pkl")):
+        for frame in pickle.loads(pkl.read_bytes()):
+            files.append(blobs / frame["lidar_path"])
+            for name, cam in frame["cams"].items():
+                if cam["data_path"] is None:
+                    unlisted.append(name)
+                else:
+                    files.append(blobs / cam["data_path"])
+    return files, unlisted
+
+
+def test_every_listed_sensor_file_opens(world: tuple[Path, list[dict], list[dict]]) -> None:
+    from artemis.world.navsim.pcd import read_pcd
+
+    root = world[0]
+    for split in ("train", "test"):
+        files, unlisted = _listed_files(root, split)
+        assert not unlisted, "by default every camera the logs list gets its file"
+        cameras = [f for f in files if f.suffix == ".jpg"]
+        assert len(cameras) == 8 * sum(1 for f in files if f.suffix == ".pcd")
+        for path in cameras:
+            with Image.open(path) as image:
+                assert image.format == "JPEG" and image.size == (128, 72), path
+                image.load()
+        for path in files:
+            if path.suffix == ".pcd":
+                assert read_pcd(path).shape[0] == 6, path
+
+
+def test_a_camera_subset_lists_no_file_it_did_not_write(tmp_path: Path) -> None:
+    front = ("CAM_F0", "CAM_L0", "CAM_R0")
+    cfg = tiny_config().with_cameras(tuple(n.lower() for n in front))
+    list(generate_split(tmp_path, "front", 1, 21, cfg))
+    files, unlisted = _listed_files(tmp_path, "front")
+    assert set(unlisted) == {"CAM_L1", "CAM_L2", "CAM_R1", "CAM_R2", "CAM_B0"}
+    assert all(path.is_file() for path in files)
+    (log,) = (tmp_path / "sensor_blobs" / "front").iterdir()
+    assert sorted(p.name for p in log.iterdir()) == sorted((*front, "MergedPointCloud"))
+    scene = SceneLoader(tmp_path, "front", NAVTRAIN).get_scene(
+        SceneLoader(tmp_path, "front", NAVTRAIN).tokens[0]
+    )
+    from artemis.world.navsim.scene import SensorError
+
+    with pytest.raises(SensorError, match="has no CAM_B0 data_path"):
+        scene.camera_path(3, "CAM_B0")
+    with pytest.raises(ValueError, match="expected some of"):
+        tiny_config().with_cameras(("CAM_X9",))
+
+
+def test_native_size_is_navsim_camera_geometry(tmp_path: Path) -> None:
+    """1920×1080: NAVSIM's intrinsics, and Transfuser's crop to 4096×1024 fits exactly."""
+    from artemis.core.config import CameraConfig
+    from artemis.core.features import stitch_cameras
+    from artemis.world.synthetic.render import camera_rig
+
+    cfg = replace(tiny_config(), frames_per_log=(14, 14)).with_image_size(1920, 1080)
+    rig = camera_rig(cfg.sensors)
+    assert set(rig) == set(cfg.sensors.rendered_cameras) and len(rig) == 8
+    for camera in rig.values():
+        np.testing.assert_allclose(camera.intrinsic, [[1545, 0, 960], [0, 1545, 560], [0, 0, 1]])
+    list(generate_split(tmp_path, "native", 1, 22, cfg))
+    loader = SceneLoader(tmp_path, "native", NAVTRAIN)
+    scene = loader.get_scene(loader.tokens[0])
+    images = {n: scene.camera_image(3, n) for n in ("CAM_L0", "CAM_F0", "CAM_R0")}
+    assert all(image.shape == (1080, 1920, 3) for image in images.values())
+    camera = CameraConfig()  # the paper's 1024×256 input
+    assert stitch_cameras(images, camera).shape == (3, camera.height, camera.width)
+    # l0[28:-28, 416:-416] | f0[28:-28] | r0[28:-28, 416:-416] is 4096×1024: a 4× reduction.
+    assert 4 * camera.width == (1920 - 2 * 416) * 2 + 1920 and 4 * camera.height == 1080 - 56

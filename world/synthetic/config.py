@@ -139,7 +139,16 @@ class CommandConfig:
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """Cameras (pinhole, NAVSIM-like rig) and the merged LiDAR (one simulated top sensor)."""
+    """Cameras (pinhole, NAVSIM-like rig) and the merged LiDAR (one simulated top sensor).
+
+    ``rendered_cameras``: every camera of the rig by default, so each camera the logs list has
+    its file. A subset (for example the three front cameras that ARTEMIS and Transfuser use,
+    to generate training data faster) leaves the others in the logs with their calibration and
+    ``data_path`` None: no file is claimed that was not written. The image size defaults to
+    640×360, one third of NAVSIM's native 1920×1080 (``with_image_size(1920, 1080)``, the CLI's
+    ``--image-size 1920x1080``), where the intrinsics are NAVSIM's: f = 1545 px, principal point
+    (960, 560).
+    """
 
     image_width: int = 640
     image_height: int = 360
@@ -150,7 +159,7 @@ class SensorConfig:
     camera_height: float = 1.55
     camera_forward: float = 0.2
     camera_pitch_deg: float = 0.0
-    rendered_cameras: tuple[str, ...] = ("CAM_F0", "CAM_L0", "CAM_R0")
+    rendered_cameras: tuple[str, ...] = tuple(CAMERA_YAW_DEG)
     jpeg_quality: int = 90
     near_plane: float = 0.3
     render_range_m: float = 90.0
@@ -163,6 +172,34 @@ class SensorConfig:
     lidar_azimuth_steps: int = 720
     lidar_range_m: float = 80.0
     lidar_noise_m: float = 0.02
+
+
+TURNS: tuple[str, ...] = ("left", "right", "straight")
+
+
+@dataclass(frozen=True)
+class MixConfig:
+    """The scenario mix a split is asked for (``artemis world generate --layouts/--turns``).
+
+    ``layouts``: weight per road layout (``LAYOUTS`` order), ``turns``: weight per turn at the
+    ego's junction (``TURNS`` order; among the turns the junction offers). ``None`` draws
+    uniformly, exactly as generation always did, so the same seed keeps its logs.
+    """
+
+    layouts: tuple[float, ...] | None = None
+    turns: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        for name, weights, size in (
+            ("layouts", self.layouts, len(LAYOUTS)),
+            ("turns", self.turns, len(TURNS)),
+        ):
+            if weights is None:
+                continue
+            if len(weights) != size or min(weights) < 0 or sum(weights) <= 0:
+                raise ValueError(
+                    f"mix {name}: {size} non-negative weights with a positive sum, got {weights}"
+                )
 
 
 @dataclass(frozen=True)
@@ -178,6 +215,7 @@ class WorldConfig:
     ego: EgoConfig = field(default_factory=EgoConfig)
     command: CommandConfig = field(default_factory=CommandConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    mix: MixConfig = field(default_factory=MixConfig)
 
     @property
     def steps_per_frame(self) -> int:
@@ -194,9 +232,37 @@ class WorldConfig:
         """A copy with another raw camera image size (intrinsics scale with it)."""
         if width < 16 or height < 16:
             raise ValueError(f"image size {width}x{height} is too small (minimum 16x16)")
-        sensors = SensorConfig(
-            **{**asdict(self.sensors), "image_width": width, "image_height": height}
-        )
+        return self._with_sensors(image_width=width, image_height=height)
+
+    def with_cameras(self, names: tuple[str, ...]) -> WorldConfig:
+        """A copy that renders only the cameras ``names`` (the logs still list all 8)."""
+        names = tuple(n.upper() for n in names)
+        unknown = sorted(set(names) - set(CAMERA_YAW_DEG))
+        if unknown or not names:
+            raise ValueError(
+                f"cameras {unknown or '(none)'}: expected some of {list(CAMERA_YAW_DEG)}"
+            )
+        rendered = tuple(n for n in CAMERA_YAW_DEG if n in names)
+        return self._with_sensors(rendered_cameras=rendered)
+
+    def with_mix(
+        self, layouts: dict[str, float] | None, turns: dict[str, float] | None
+    ) -> WorldConfig:
+        """A copy asking for a scenario mix: names → weights; unnamed layouts/turns get 0."""
+
+        def weights(given: dict[str, float] | None, names: tuple[str, ...]) -> tuple | None:
+            if given is None:
+                return None
+            unknown = sorted(set(given) - set(names))
+            if unknown:
+                raise ValueError(f"unknown {unknown}: expected some of {list(names)}")
+            return tuple(float(given.get(n, 0.0)) for n in names)
+
+        mix = MixConfig(weights(layouts, LAYOUTS), weights(turns, TURNS))
+        return WorldConfig(**{**{f.name: getattr(self, f.name) for f in fields(self)}, "mix": mix})
+
+    def _with_sensors(self, **changes: Any) -> WorldConfig:
+        sensors = SensorConfig(**{**asdict(self.sensors), **changes})
         return WorldConfig(
             **{**{f.name: getattr(self, f.name) for f in fields(self)}, "sensors": sensors}
         )

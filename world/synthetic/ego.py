@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from artemis.world.synthetic import geometry as geo
-from artemis.world.synthetic.config import EgoConfig
+from artemis.world.synthetic.config import TURNS, EgoConfig
 from artemis.world.synthetic.roads import Network, route_groups
 from artemis.world.synthetic.traffic import Follower
 
@@ -33,7 +33,38 @@ class EgoPlan:
     lane_changes: int
 
 
-def _approach_and_exit(net: Network, rng: np.random.Generator) -> tuple[int, int]:
+def route_turn(net: Network, start: int, goal: int) -> str:
+    """left, right or straight: the heading change from the end of ``start`` to the start of
+    ``goal`` (beyond ±45° is a turn), as the scenario labels read the manoeuvre."""
+    h0 = geo.headings(net.lanes[net.groups[start].lanes[0]].centerline)[-1]
+    h1 = geo.headings(net.lanes[net.groups[goal].lanes[0]].centerline)[0]
+    change = geo.wrap(float(h1 - h0))
+    if change > np.pi / 4:
+        return "left"
+    return "right" if change < -np.pi / 4 else "straight"
+
+
+def _pick_goal(
+    net: Network,
+    start: int,
+    goals: list[int],
+    rng: np.random.Generator,
+    turns: tuple[float, ...] | None,
+) -> int:
+    """A goal uniformly, or with each turn's weight shared among the goals that make it (a
+    junction offering none of the weighted turns falls back to uniform)."""
+    if turns is None:
+        return goals[int(rng.integers(len(goals)))]
+    kinds = [route_turn(net, start, g) for g in goals]
+    weights = np.array([turns[TURNS.index(k)] / kinds.count(k) for k in kinds], float)
+    if weights.sum() <= 0:
+        weights = np.ones(len(goals))
+    return goals[int(rng.choice(len(goals), p=weights / weights.sum()))]
+
+
+def _approach_and_exit(
+    net: Network, rng: np.random.Generator, turns: tuple[float, ...] | None = None
+) -> tuple[int, int]:
     roadblocks = sorted(g.id for g in net.groups.values() if g.kind == "roadblock")
     junctions = {n.id for n in net.nodes.values() if n.intersection is not None}
     starts = [
@@ -49,7 +80,7 @@ def _approach_and_exit(net: Network, rng: np.random.Generator) -> tuple[int, int
     for _ in range(20):
         start = starts[int(rng.integers(len(starts)))]
         goals = [g for g in exits if net.groups[g].road != net.groups[start].road]
-        goal = goals[int(rng.integers(len(goals)))]
+        goal = _pick_goal(net, start, goals, rng, turns)
         try:
             route_groups(net, start, goal)
             return start, goal
@@ -58,9 +89,15 @@ def _approach_and_exit(net: Network, rng: np.random.Generator) -> tuple[int, int
     raise ValueError(f"no drivable route in the {net.layout} network")
 
 
-def plan_ego(net: Network, cfg: EgoConfig, rng: np.random.Generator) -> EgoPlan:
-    """Choose a route and build the ego path from a random start before the junction."""
-    start, goal = _approach_and_exit(net, rng)
+def plan_ego(
+    net: Network,
+    cfg: EgoConfig,
+    rng: np.random.Generator,
+    turns: tuple[float, ...] | None = None,
+) -> EgoPlan:
+    """Choose a route (its turn weighted by ``turns``, see :class:`MixConfig`) and build the ego
+    path from a random start before the junction."""
+    start, goal = _approach_and_exit(net, rng, turns)
     route = route_groups(net, start, goal)
     first = net.groups[start]
     lane = first.lanes[int(rng.integers(len(first.lanes)))]

@@ -23,9 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from artemis.world.synthetic.config import LOCATIONS, REGISTRY_JSON, WorldConfig
+from artemis.world.scenarios import SCENARIO_DIR, write_scenario
+from artemis.world.synthetic.config import LAYOUTS, LOCATIONS, REGISTRY_JSON, WorldConfig
 from artemis.world.synthetic.map_writer import write_maps
 from artemis.world.synthetic.roads import Network, build_network
+from artemis.world.synthetic.scenario import label_log
 from artemis.world.synthetic.simulate import simulate_log
 from artemis.world.synthetic.writer import LogIdentity, write_log
 
@@ -62,7 +64,7 @@ def tile_spec(
     rng = np.random.default_rng(
         np.random.SeedSequence([seed, split_key(split), index, NETWORK_STREAM])
     )
-    layout = str(rc.layouts[int(rng.integers(len(rc.layouts)))])
+    layout = _draw_layout(rng, cfg)
     location = sorted(LOCATIONS)[int(rng.integers(len(LOCATIONS)))]
     band = split_key(split) % rc.split_bands
     ox, oy = LOCATIONS[location]["origin"]
@@ -75,6 +77,17 @@ def tile_spec(
     return TileSpec(split, seed, index, layout, location, origin, base_id, n_frames), rng
 
 
+def _draw_layout(rng: np.random.Generator, cfg: WorldConfig) -> str:
+    """A layout of ``cfg.road.layouts``: uniform, or by ``cfg.mix.layouts`` (LAYOUTS order)."""
+    layouts = cfg.road.layouts
+    if cfg.mix.layouts is None:
+        return str(layouts[int(rng.integers(len(layouts)))])
+    weights = np.array([cfg.mix.layouts[LAYOUTS.index(name)] for name in layouts], float)
+    if weights.sum() <= 0:
+        raise ValueError(f"the mix gives weight 0 to every layout of {layouts}")
+    return str(layouts[int(rng.choice(len(layouts), p=weights / weights.sum()))])
+
+
 def tile_network(spec: TileSpec, rng: np.random.Generator, cfg: WorldConfig) -> Network:
     return build_network(spec.layout, np.array(spec.origin), spec.base_id, cfg.road, rng)
 
@@ -82,7 +95,8 @@ def tile_network(spec: TileSpec, rng: np.random.Generator, cfg: WorldConfig) -> 
 def generate_log(
     data_root: Path, split: str, seed: int, index: int, cfg: WorldConfig, sensors: bool = True
 ) -> dict[str, Any]:
-    """Build, simulate and write one log (``sensors=False``: the pickle only); its summary."""
+    """Build, simulate and write one log (``sensors=False``: the pickle only) and its scenario
+    sidecar (``world/scenarios.py``); return its summary."""
     spec, net_rng = tile_spec(split, seed, index, cfg)
     net = tile_network(spec, net_rng, cfg)
     rng = np.random.default_rng(
@@ -91,7 +105,15 @@ def generate_log(
     sim = simulate_log(net, cfg, spec.n_frames, rng)
     ident = LogIdentity(split, seed, index, spec.location)
     summary = write_log(sim, ident, data_root, cfg, rng, sensors)
-    summary |= {"layout": spec.layout, "location": spec.location, "frames": spec.n_frames}
+    label = label_log(sim, ident.log_name)
+    write_scenario(data_root, split, label)
+    summary |= {
+        "layout": spec.layout,
+        "location": spec.location,
+        "frames": spec.n_frames,
+        "manoeuvre": label.manoeuvre,
+        "events": sorted(label.events),
+    }
     return summary
 
 
@@ -174,7 +196,7 @@ def generate_split(
         raise ValueError(f"invalid split name {split!r}")
     data_root = Path(data_root)
     registry = register_split(data_root, split, seed, scenes, cfg)
-    for sub in ("navsim_logs", "sensor_blobs"):
+    for sub in ("navsim_logs", "sensor_blobs", SCENARIO_DIR):
         stale = data_root / sub / split
         if stale.exists() and split in _registry(data_root)["splits"]:
             shutil.rmtree(stale)

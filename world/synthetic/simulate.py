@@ -122,7 +122,7 @@ def simulate_log(
 ) -> SimResult:
     """Run the world and return the keyframes (2 Hz) of one log."""
     tc, ec = cfg.traffic, cfg.ego
-    plan = plan_ego(net, ec, rng)
+    plan = plan_ego(net, ec, rng, cfg.mix.turns)
     limit0 = net.lanes[int(plan.lane_at[0])].speed_limit
     ego = make_ego(plan, ec, limit0, rng)
     duration = (n_frames - 1) / cfg.keyframe_hz + cfg.warmup_s

@@ -1,8 +1,9 @@
 """Turn a simulated log into OpenScene frame dicts, camera JPEGs and LiDAR PCDs on disk.
 
 Keys, types and shapes mirror tests/fixtures/navsim-micro (the OpenScene log pickles NAVSIM reads), plus
-the 4×4 ``ego2global``/``lidar2ego``/``lidar2global``. Only ``SensorConfig.rendered_cameras``
-get image files; the other cameras carry their calibration and the path a file would have.
+the 4×4 ``ego2global``/``lidar2ego``/``lidar2global``. Every camera of the rig is listed with
+its calibration; those of ``SensorConfig.rendered_cameras`` (all 8 by default) get an image
+file, the others ``data_path`` None, so a log never claims a file that was not written.
 Tokens and names are hashes of the split, seed and indices, so they are reproducible and
 distinct across splits.
 """
@@ -125,13 +126,15 @@ def write_log(
         for cam_name in CAMERA_NAMES:
             cam = rig[cam_name]
             rel = f"{log_name}/{cam_name}/{tok}.jpg"
-            if sensors and cam_name in sc.rendered_cameras:
+            rendered = cam_name in sc.rendered_cameras
+            if sensors and rendered:
                 img = render_camera(cam, ground_polys, faces, kf.ego_pose, sc, look)
                 (data_root / "sensor_blobs" / ident.split / rel).write_bytes(
                     encode_jpeg(img, sc.jpeg_quality)
                 )
             cams[cam_name] = {
-                "data_path": rel,
+                # sensors=False (logs for scoring only) keeps the paths files would have.
+                "data_path": rel if rendered else None,
                 "sensor2lidar_rotation": cam.rotation.copy(),
                 "sensor2lidar_translation": cam.translation - lidar_t,
                 "cam_intrinsic": cam.intrinsic.copy(),
