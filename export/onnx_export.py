@@ -152,6 +152,12 @@ def check_exportable(model: nn.Module) -> None:
     for part in ("perception", "planner", "refinement"):
         if not hasattr(model, part):
             raise ExportError(f"model has no {part!r} module; cannot build the bundle graphs")
+    if model.planner.config.kind != "artemis":
+        raise ExportError(
+            f"planner.kind={model.planner.config.kind!r}: the sparse bundle layout holds the "
+            "ARTEMIS planner only (the Transfuser-style baseline is scored with "
+            "`artemis eval --checkpoint`)"
+        )
     if model.refinement is None:
         raise ExportError(
             "refinement.enabled=False: the bundle needs a refinement graph; export a model "

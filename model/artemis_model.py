@@ -20,6 +20,7 @@ from artemis.model.moe import default_route_mask, forced_route_mask, validate_ro
 from artemis.model.planner import AutoregressivePlanner, PlannerOutput
 from artemis.model.refinement import TrajectoryRefinement
 from artemis.model.transfuser import TransfuserPerception
+from artemis.model.transfuser_planner import TransfuserPlanner
 
 
 def _validate(config: ArtemisConfig) -> None:
@@ -51,7 +52,11 @@ class ArtemisModel(nn.Module):
         _validate(config)
         self.config = config
         self.perception = TransfuserPerception(config)
-        self.planner = AutoregressivePlanner(config.planner)
+        self.planner: AutoregressivePlanner | TransfuserPlanner = (
+            TransfuserPlanner(config.planner, self.perception.num_bev_tokens)
+            if config.planner.kind == "transfuser"
+            else AutoregressivePlanner(config.planner)
+        )
         self.refinement = (
             TrajectoryRefinement(
                 config.refinement, config.planner, config.features.target.bev_num_classes
@@ -187,7 +192,9 @@ def parameter_counts(model: ArtemisModel | ArtemisConfig) -> ParameterCounts:
             model = ArtemisModel(config)
     planner = model.planner
     total = _count(model)
-    if planner.config.use_moe:
+    if isinstance(planner, TransfuserPlanner):
+        per_expert, inactive = 0, 0
+    elif planner.config.use_moe:
         per_expert = _count(planner.moe.private[0])
         inactive = (planner.num_experts - planner.top_k) * per_expert
     else:

@@ -22,6 +22,7 @@ from artemis.core.config import (
 Dispatch = Literal["batch-reallocation", "dense", "per-sample"]
 RoutingMode = Literal["learned", "forced", "command"]
 WaypointFeedback = Literal["embed", "none"]
+PlannerKind = Literal["artemis", "transfuser"]
 
 
 @dataclass(frozen=True)
@@ -77,8 +78,13 @@ class PlannerConfig:
     ``waypoint_feedback`` says how a (sampled) waypoint feeds the next step;
     ``command_experts`` maps the driving command (left, straight, right, unknown) to the
     private expert used by command routing; ``forced_expert`` is the expert of forced routing.
+    ``kind="transfuser"`` replaces the whole planner by the Transfuser-style baseline
+    (``model/transfuser_planner.py``: one query, decoder, MLP to all poses), using
+    ``d_model``, ``num_heads``, ``d_ffn``, ``dropout``, ``encoder_layers`` (its decoder
+    depth), ``num_steps`` and ``waypoint_scale``; the MoE fields are then unused.
     """
 
+    kind: PlannerKind = "artemis"
     d_model: int = 256
     num_heads: int = 8
     d_ffn: int = 1024
@@ -230,7 +236,26 @@ def demo_config() -> ArtemisConfig:
     )
 
 
-PRESETS = {"paper": paper_config, "demo": demo_config}
+def transfuser_variant(config: ArtemisConfig) -> ArtemisConfig:
+    """The Transfuser-style baseline on ``config``'s perception and data: its planner kind,
+    no refinement, and the losses without the NLL (no σ) and the pre-refinement L1 (the plan
+    is the one L1 target), so it trains on L1 of the poses with the same auxiliary losses."""
+    loss = config.loss
+    end_to_end = replace(loss.end_to_end, nll=0.0)
+    return config.replace(
+        name=f"{config.name}-transfuser",
+        planner=replace(config.planner, kind="transfuser", encoder_layers=3),
+        refinement=replace(config.refinement, enabled=False),
+        loss=replace(loss, end_to_end=end_to_end, initial_trajectory_l1=0.0),
+    )
+
+
+PRESETS = {
+    "paper": paper_config,
+    "demo": demo_config,
+    "paper-transfuser": lambda: transfuser_variant(paper_config()),
+    "demo-transfuser": lambda: transfuser_variant(demo_config()),
+}
 
 
 def resolve_config(name_or_path: str) -> ArtemisConfig:

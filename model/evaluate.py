@@ -6,6 +6,9 @@ split), ``--trajectories FILE`` ({token: [[x, y, heading] × 8]}, current ego fr
 ``--checkpoint FILE`` (the PyTorch ARTEMIS model), ``--bundle DIR`` (onnxruntime, as the
 service runs it) or ``--url URL`` (a running service, through the artemis_client SDK). Model
 planners plan every token first in this process; the poses are then scored in parallel.
+``--checkpoint`` also writes each token's routing (the experts that ran and the router's
+softmax per step)
+to ``routing.json``; ``--force-expert K`` plans with private expert K alone (no retraining).
 ``--by scenario`` also breaks every score down by the split's scenario labels (layout,
 manoeuvre, events; ``world/scenarios.py``) into ``by_scenario.json`` and a printed table.
 """
@@ -13,6 +16,7 @@ manoeuvre, events; ``world/scenarios.py``) into ``by_scenario.json`` and a print
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -46,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-split", default=None, help="ego-mlp training split (default --split)")
     p.add_argument("--api-key", default=None, help="--url: API key")
     p.add_argument(
+        "--force-expert",
+        type=int,
+        default=None,
+        help="--checkpoint: route every step to this private expert alone",
+    )
+    p.add_argument(
         "--by",
         choices=("scenario",),
         default=None,
@@ -60,22 +70,45 @@ def _scenes(loader: SceneLoader, tokens: Sequence[str]) -> Iterator[list[Scene]]
         yield [loader.get_scene(t) for t in tokens[i : i + MODEL_BATCH]]
 
 
-def _checkpoint_planner(path: Path) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
+def _checkpoint_planner(
+    path: Path, force_expert: int | None = None, routing: dict[str, dict] | None = None
+) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
+    """The PyTorch model; ``routing`` (when given) collects each token's top-k and weights."""
     import torch
 
     from artemis.model.checkpoint import load_model
     from artemis.model.data.cache import compute_features
+    from artemis.model.moe import forced_route_mask
 
     model, config = load_model(path)
+    experts = model.num_experts
+    if force_expert is not None and not 0 <= force_expert < experts:
+        raise ValueError(f"--force-expert {force_expert}: the model has experts 0..{experts - 1}")
 
     @torch.no_grad()
     def plan(scenes: list[Scene]) -> np.ndarray:
         feats = [compute_features(s, config.features) for s in scenes]
         batch = {k: torch.as_tensor(np.stack([f[k] for f in feats])) for k in feats[0]}
-        out = model(batch["camera"], batch["lidar"], batch["status"])
+        mask = None
+        if force_expert is not None:
+            mask = forced_route_mask(len(scenes), experts, force_expert)
+        out = model(batch["camera"], batch["lidar"], batch["status"], route_mask=mask)
+        if routing is not None:
+            allowed = (mask if mask is not None else model.route_mask_for(batch["status"])) > 0
+            for i, scene in enumerate(scenes):
+                # The experts that ran: a forced or command mask leaves one, the top-k's
+                # other slots then carry gate 0.
+                topk = [[int(k) for k in step if allowed[i, k]] for step in out["topk_indices"][i]]
+                routing[scene.token] = {
+                    "topk": topk,
+                    "weights": out["router_weights"][i].double().tolist(),
+                }
         return out["trajectory"].double().numpy()
 
-    return plan, f"checkpoint:{path.name}"
+    name = f"checkpoint:{path.name}" + (
+        f":expert{force_expert}" if force_expert is not None else ""
+    )
+    return plan, name
 
 
 def _bundle_planner(path: Path) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
@@ -125,9 +158,11 @@ def _ego_mlp(args: argparse.Namespace, tokens: Sequence[str]) -> TrajectoriesPla
     return TrajectoriesPlanner(poses, ScoringConfig(), source="ego-mlp", name="ego-mlp")
 
 
-def _model_planner(args: argparse.Namespace, tokens: Sequence[str]) -> TrajectoriesPlanner:
+def _model_planner(
+    args: argparse.Namespace, tokens: Sequence[str], routing: dict[str, dict]
+) -> TrajectoriesPlanner:
     if args.checkpoint is not None:
-        plan, name = _checkpoint_planner(args.checkpoint)
+        plan, name = _checkpoint_planner(args.checkpoint, args.force_expert, routing)
     elif args.bundle is not None:
         plan, name = _bundle_planner(args.bundle)
     else:
@@ -143,6 +178,10 @@ def _model_planner(args: argparse.Namespace, tokens: Sequence[str]) -> Trajector
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     cfg = ScoringConfig()
+    if args.force_expert is not None and args.checkpoint is None:
+        print("artemis eval: --force-expert needs --checkpoint", file=sys.stderr)
+        return 2
+    routing: dict[str, dict] = {}
     labels = None
     if args.by == "scenario":
         from artemis.world.scoring.breakdown import NoScenarioLabels, split_token_labels
@@ -161,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.trajectories is not None:
         planner = TrajectoriesPlanner.from_file(args.trajectories, cfg)
     else:
-        planner = _model_planner(args, tokens)
+        planner = _model_planner(args, tokens, routing)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = evaluate(
@@ -181,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     print(summary_table(result.summary, f"{planner.name} on {args.split}"))
     for token, error in result.summary["invalid"].items():
         print(f"invalid token {token}: {error}")
+    if routing:
+        (args.out / "routing.json").write_text(json.dumps(routing))
     if labels is not None:
         from artemis.world.scoring.breakdown import breakdown, breakdown_table, write_breakdown
 

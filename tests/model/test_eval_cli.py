@@ -105,3 +105,31 @@ def test_eval_cli_checkpoint_plans_with_the_model(data_with_sensors, tmp_path):
     got = np.asarray(rows[scene.token]["trajectory"])
     np.testing.assert_allclose(got, want["trajectory"][0].double().numpy(), atol=1e-5)
     assert all(r["valid"] for r in rows.values()) and len(rows) == 2
+    routing = json.loads((out / "routing.json").read_text())
+    assert sorted(routing) == sorted(rows)
+    topk = np.asarray(routing[scene.token]["topk"])
+    np.testing.assert_array_equal(topk, want["topk_indices"][0].numpy())
+    assert np.asarray(routing[scene.token]["weights"]).shape == (8, 5)
+
+    forced = tmp_path / "forced"
+    argv = ["--data", str(data_with_sensors), "--split", "mini", "--out", str(forced)]
+    argv += ["--checkpoint", str(ckpt), "--max-tokens", "2", "--no-progress"]
+    assert main([*argv, "--force-expert", "3"]) == 0
+    forced_routing = json.loads((forced / "routing.json").read_text())
+    # Only the forced expert ran: the top-k's other slot had gate 0.
+    assert all(r["topk"] == [[3]] * 8 for r in forced_routing.values()), forced_routing
+    with torch.no_grad():
+        mask = torch.zeros(1, 5)
+        mask[0, 3] = 1.0
+        alone = model(
+            *(torch.as_tensor(feats[k])[None] for k in ("camera", "lidar", "status")),
+            route_mask=mask,
+        )
+    got = np.asarray(
+        json.loads((forced / "results.json").read_text())["tokens"][scene.token]["trajectory"]
+    )
+    np.testing.assert_allclose(got, alone["trajectory"][0].double().numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match=r"the model has experts 0\.\.4"):
+        main([*argv, "--force-expert", "9"])
+    planner_argv = ["--data", str(data_with_sensors), "--split", "mini", "--out", str(forced)]
+    assert main([*planner_argv, "--planner", "human", "--force-expert", "1"]) == 2
