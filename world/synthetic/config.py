@@ -117,8 +117,12 @@ class EgoConfig:
     rear_axle_to_center: float = 1.461
     initial_speed_factor: tuple[float, float] = (0.0, 1.0)
     desired_speed_factor: tuple[float, float] = (0.85, 1.0)
+    # A lane change where a later roadblock of the route needs another lane (none of the
+    # layouts has one today: the ego starts in a lane that serves its route).
     lane_change_length: tuple[float, float] = (35.0, 55.0)
-    lane_change_share: float = 0.35
+    # Unused: voluntary lane changes inside a log fail the scorer's lane keeping on every token
+    # that sees them (and cut in without looking); kept so that registries written with it load.
+    lane_change_share: float = 0.0
     comfortable_decel: float = 3.0
 
 

@@ -1,14 +1,16 @@
-"""The expert ego driver: a route through the network, a lane plan with lane changes.
+"""The expert ego driver: a route through the network and a lane plan that serves it.
 
 The route is a shortest roadblock/connector sequence from an approach to a random exit. The
-lane plan starts in a random lane; where the next connector leaves from another lane (left
-turns from the leftmost, right turns from the rightmost) the ego changes lane on the approach,
-and with ``lane_change_share`` it changes lane voluntarily on a multi-lane exit road. A lane
-change blends two parallel lane centrelines vertex by vertex with a smoothstep, so the path
-stays C¹. The ego then drives the path with the same IDM, signal and yield logic as traffic
-(``traffic.py``), with priority at unsignalised junctions once due (``simulate._due_first``).
-Its rear axle follows the path (``Follower.rear_offset``), so the logged poses are those of
-a kinematic bicycle, which the scorer's LQR tracker can follow.
+ego starts in a random lane of the approach among those the route's first connector leaves
+from (left turns from the leftmost, right turns from the rightmost), as a driver who changed
+lane before the log began: a lane change inside the log fails the scorer's lane keeping (its
+centreline follows the lane the ego starts in) on every token that sees it. Where a later
+roadblock still needs another lane, the ego changes lane there, blending two parallel lane
+centrelines vertex by vertex with a smoothstep, so the path stays C¹. The ego then drives the
+path with the same IDM, signal and yield logic as traffic (``traffic.py``), with priority at
+unsignalised junctions once due (``simulate._due_first``). Its rear axle follows the path
+(``Follower.rear_offset``), so the logged poses are those of a kinematic bicycle, which the
+scorer's LQR tracker can follow.
 """
 
 from __future__ import annotations
@@ -58,12 +60,20 @@ def _approach_and_exit(net: Network, rng: np.random.Generator) -> tuple[int, int
     raise ValueError(f"no drivable route in the {net.layout} network")
 
 
+def _serving_lanes(net: Network, route: list[int]) -> list[int]:
+    """Lanes of roadblock ``route[0]`` that the connector group ``route[1]`` leaves from (all
+    its lanes when the route ends there)."""
+    if len(route) < 2:
+        return list(net.groups[route[0]].lanes)
+    return sorted({net.lanes[c].predecessors[0] for c in net.groups[route[1]].lanes})
+
+
 def plan_ego(net: Network, cfg: EgoConfig, rng: np.random.Generator) -> EgoPlan:
     """Choose a route and build the ego path from a random start before the junction."""
     start, goal = _approach_and_exit(net, rng)
     route = route_groups(net, start, goal)
-    first = net.groups[start]
-    lane = first.lanes[int(rng.integers(len(first.lanes)))]
+    lanes = _serving_lanes(net, route)
+    lane = lanes[int(rng.integers(len(lanes)))]
     n_first = len(net.lanes[lane].centerline)
     if len(route) == 1:
         i0 = int(rng.uniform(0.05, 0.35) * n_first)
@@ -82,14 +92,10 @@ def plan_ego(net: Network, cfg: EgoConfig, rng: np.random.Generator) -> EgoPlan:
             lane = net.lanes[conn].successors[0]
             continue
         target = lane
-        nxt = net.groups[route[k + 1]] if k + 1 < len(route) else None
-        if nxt is not None:
-            preds = sorted({net.lanes[c].predecessors[0] for c in nxt.lanes})
+        if k + 1 < len(route):
+            preds = _serving_lanes(net, route[k:])
             if lane not in preds:
                 target = min(preds, key=lambda p: abs(net.lanes[p].index - net.lanes[lane].index))
-        elif len(group.lanes) > 1 and rng.random() < cfg.lane_change_share:
-            idx = net.lanes[lane].index + (1 if net.lanes[lane].index == 0 else -1)
-            target = group.lanes[idx]
         a = net.lanes[lane].centerline
         if target != lane:
             b = net.lanes[target].centerline
