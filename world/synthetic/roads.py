@@ -279,16 +279,31 @@ class NetworkBuilder:
             if not incoming or not outgoing:
                 continue
             polys: list[Polygon] = []
+            ends: list[LineString] = []
             for gi in incoming:
                 for go in outgoing:
                     if gi.road == go.road or abs(_turn_angle(self.net, gi, go)) > self.cfg.max_turn:
                         continue
                     polys += self._connector_group(node, gi, go, incoming, outgoing)
+                    ends += [self._end_edge(gi, -1), self._end_edge(go, 0)]
             if polys:
                 iid = self.ids()
                 node.intersection = iid
-                self.net.intersections[iid] = _single(shapely.union_all(polys).convex_hull)
+                hull = shapely.union_all(polys + ends).convex_hull
+                self.net.intersections[iid] = _single(hull)
         return self.net
+
+    def _end_edge(self, group: Group, end: int) -> LineString:
+        """The edge across a roadblock's end (``end`` = -1) or start (0).
+
+        The intersection polygon takes it in, so that it closes on the roadblock polygons: the
+        connectors' flat caps alone are square to the first chord of a curved baseline, not to
+        the lane end, which leaves slivers of non-drivable area a few centimetres wide where a
+        box corner crossing the seam is off the drivable area.
+        """
+        left = self.net.lanes[group.lanes[0]].left[end]
+        right = self.net.lanes[group.lanes[-1]].right[end]
+        return LineString([left, right])
 
     def _roadblocks(self) -> list[Group]:
         return [g for g in self.net.groups.values() if g.kind == "roadblock"]
