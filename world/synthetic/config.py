@@ -53,7 +53,14 @@ class RoadConfig:
     max_turn: float = 2.3  # rad; sharper movements (U-turn-like) get no connector
     max_curvature: float = 1.0 / 90.0
     roundabout_radius: tuple[float, float] = (18.0, 26.0)
-    roundabout_gap_deg: float = 12.0
+    # Ring angle left on either side of an arm for its entry and exit connectors (at most half
+    # the arm spacing less 5°). An entry that turns 90° from the radial arm onto the ring within
+    # that angle needs about 30° for a 13-19 m radius; 12° gave 4 m, which no box fits.
+    roundabout_gap_deg: float = 30.0
+    # Circulatory lane width of a roundabout over the lane width: single-lane roundabouts are
+    # built 4.9-6.1 m wide (FHWA), so a car swept along the ring's S-curves (entry right, ring
+    # left, exit right) keeps its box on it.
+    roundabout_lane_factor: float = 1.5
     walkway_width: tuple[float, float] = (2.0, 3.5)
     kerb_height: float = 0.15
     crosswalk_width: float = 4.0

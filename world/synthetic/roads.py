@@ -551,11 +551,14 @@ def layout_roundabout(b: NetworkBuilder) -> NetworkBuilder:
     base = float(rng.uniform(-np.pi, np.pi))
     angles = [base + k * 2 * np.pi / n_arms + float(rng.uniform(-0.2, 0.2)) for k in range(n_arms)]
     radius = float(rng.uniform(*cfg.roundabout_radius))
-    gap = np.radians(cfg.roundabout_gap_deg)
+    spacing = min(float(geo.wrap(angles[(k + 1) % n_arms] - angles[k])) % (2 * np.pi)
+                  for k in range(n_arms))  # fmt: skip
+    gap = min(np.radians(cfg.roundabout_gap_deg), 0.5 * spacing - np.radians(5.0))
     center = b.net.origin
     ring_nodes = [
         b.node(center + radius * np.array([np.cos(a), np.sin(a)]), "junction") for a in angles
     ]
+    ring_width = width * cfg.roundabout_lane_factor
     for k in range(n_arms):
         a0, a1 = angles[k] + gap, angles[(k + 1) % n_arms] - gap
         a1 = a1 + 2 * np.pi if a1 < a0 else a1
@@ -564,14 +567,14 @@ def layout_roundabout(b: NetworkBuilder) -> NetworkBuilder:
             ref,
             1,
             0,
-            width,
+            ring_width,
             min(speed, 9.0),
             ring_nodes[k],
             ring_nodes[(k + 1) % n_arms],
             walkways=False,
         )
     for k, angle in enumerate(angles):
-        start = center + (radius + width + cfg.junction_margin + 6.0) * np.array(
+        start = center + (radius + ring_width + cfg.junction_margin + 6.0) * np.array(
             [np.cos(angle), np.sin(angle)]
         )
         length = float(rng.uniform(*cfg.arm_length))
