@@ -20,6 +20,7 @@ from artemis.world.synthetic.traffic import (
     Signals,
     StaticObject,
     conflict_sets,
+    crosswalk_gaps,
     idm,
     obstacles_on_path,
     spawn_pedestrians,
@@ -134,9 +135,15 @@ def simulate_log(
     scenery = spawn_buildings(net, rng, tc.buildings_per_100m)
     signals = Signals(net, tc, rng)
     conflicts = conflict_sets(net)
+    crossings: dict[tuple[int, int], tuple[float, float] | None] = {}
+    crosswalk_setback = cfg.road.crosswalk_width / 2 + 1.0
     vehicles = [ego, *traffic]
     setbacks = stop_setbacks(net)
     entries = {f.index: f.connector_entries(net, setbacks) for f in vehicles}
+    junctions = {
+        f.index: [(s_c, s_c + net.lanes[c].length, s_stop) for s_c, c, s_stop in entries[f.index]]
+        for f in vehicles
+    }
     limits = {
         f.index: np.array([net.lanes[int(lid)].speed_limit for lid in f.lane_at]) for f in vehicles
     }
@@ -183,6 +190,7 @@ def simulate_log(
         for k, f in enumerate(alive):
             others = np.concatenate([np.delete(rows, k, axis=0), ped_rows, static_rows])
             obs = obstacles_on_path(f, others, tc.lookahead_m, tc.lateral_leader_margin)
+            obs += crosswalk_gaps(f, peds, crossings, crosswalk_setback, junctions[f.index])
             stop = _stop_point(
                 f,
                 t,
@@ -358,11 +366,14 @@ def _due_first(
 
 
 def _step_pedestrians(peds: list[Pedestrian], ego: Follower, t: float, dt: float) -> None:
+    """Walk; a crossing pedestrian waits at the kerb while the ego is moving and within 30 m
+    or 4 s of the crosswalk (then the ego yields to them, see ``traffic.crosswalk_gaps``)."""
     ex, ey, _ = ego.pose()
     for p in peds:
         if p.crossing and p.s == 0.0:
             mid = p.path.mean(axis=0)
-            if t < p.start_time or (np.hypot(mid[0] - ex, mid[1] - ey) < 30.0 and ego.v > 1.0):
+            near = np.hypot(mid[0] - ex, mid[1] - ey) < max(30.0, 4.0 * ego.v)
+            if t < p.start_time or (near and ego.v > 1.0):
                 p.v = 0.0
                 continue
         p.v = p.speed if p.s < p.s_table[-1] else 0.0

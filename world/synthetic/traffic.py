@@ -399,6 +399,56 @@ def _footprint(x: float, y: float, yaw: float, length: float, width: float) -> P
     return Polygon(corners @ np.array([[c, s], [-s, c]]) + [x, y])
 
 
+def crossing_point(f: Follower, walk: np.ndarray) -> tuple[float, float] | None:
+    """Where a pedestrian's crossing ``walk`` meets ``f``'s path: (arc length along the path,
+    distance along the walk from its start), or None when they do not meet."""
+    hit = shapely.LineString(f.path).intersection(shapely.LineString(walk))
+    if hit.is_empty:
+        return None
+    pts = np.asarray(shapely.get_coordinates(hit))
+    s, _ = geo.project(f.path, f.s_table, pts)
+    k = int(np.argmin(s))
+    return float(s[k]), float(np.linalg.norm(pts[k] - walk[0]))
+
+
+def crosswalk_gaps(
+    f: Follower,
+    peds: list[Pedestrian],
+    crossings: dict[tuple[int, int], tuple[float, float] | None],
+    setback: float,
+    junctions: list[tuple[float, float, float]],
+) -> list[tuple[float, float]]:
+    """Stops ``setback`` m before the crossing point for each pedestrian on a crosswalk ahead.
+
+    A pedestrian who has stepped onto the crosswalk and not yet passed ``f``'s path (its
+    width plus 1 m) has right of way: ``f`` stops short of the crosswalk, instead of braking
+    only once the pedestrian walks into its lane, too late at urban speeds. Where that stop
+    would be inside a junction (a connector, or less than a car length past its exit) and
+    ``f`` has not yet entered it, ``f`` waits at the stop line instead of blocking the box,
+    where the light could turn red on it. ``junctions``: (entry, exit, stop line) arc lengths
+    of ``f``'s connectors. ``crossings`` caches :func:`crossing_point` by (vehicle index,
+    pedestrian index).
+    """
+    out = []
+    front = f.s + f.length / 2
+    for k, p in enumerate(peds):
+        if not p.crossing or p.s <= 0.0 or p.s >= p.s_table[-1]:
+            continue
+        key = (f.index, k)
+        if key not in crossings:
+            crossings[key] = crossing_point(f, p.path)
+        hit = crossings[key]
+        if hit is None or hit[0] < front or p.s > hit[1] + f.width / 2 + 1.0:
+            continue
+        stop = hit[0] - setback
+        for entry, exit_, line in junctions:
+            if front < entry and entry - setback <= stop <= exit_ + f.length:
+                stop = (line if line >= front - 0.2 else entry) - 0.5
+                break
+        out.append((max(stop - front, 0.1), 0.0))
+    return out
+
+
 def idm(v: float, v0: float, gap: float, dv: float, cfg: TrafficConfig) -> float:
     """Intelligent Driver Model acceleration; ``gap`` = inf for a free road."""
     free = 1.0 - (v / max(v0, 0.1)) ** cfg.idm_delta
