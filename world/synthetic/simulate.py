@@ -249,7 +249,9 @@ def _align_ego_signal(
     Unconditioned fixed-time plans leave the ego standing at a red for most of a short log;
     conditioning on a free-flow estimate of its arrival keeps stops to a few seconds (a red
     for ``ego_red_wait_s`` after arrival) and the ego mostly moving, as in NAVSIM's logs. A
-    green leaves time to clear the whole connector: the scorer's red light is its polygon.
+    green leaves time to clear the whole connector: the scorer's red light is its polygon. The
+    node's green is lengthened, where it is shorter, to what clearing takes from a standstill
+    at the stop line (a long left turn at turning speed, after a red) plus the margin.
     """
     tc = cfg.traffic
     front = ego.s + ego.length / 2
@@ -264,6 +266,9 @@ def _align_ego_signal(
     v_c = max(float(np.min(speeds[on_c])) if on_c.any() else v1, 1.0)
     clear = s_entry - s_stop + (float(np.ptp(ego.s_table[on_c])) if on_c.any() else 0.0)
     clear += ego.length
+    ramp = v_c**2 / (2 * a)  # distance to reach the connector's speed from rest
+    from_rest = v_c / a + (clear - ramp) / v_c if clear > ramp else float(np.sqrt(2 * clear / a))
+    signals.ensure_green(c, from_rest + tc.ego_green_margin_s)
     t1 = (v1 - v0) / a
     d1 = 0.5 * (v0 + v1) * t1
     accelerating = (-v0 + np.sqrt(v0**2 + 2 * a * dist)) / a

@@ -231,6 +231,13 @@ class Signals:
         half = green + self.cfg.amber_s + self.cfg.all_red_s
         self.plans[lane.node] = (green, float((lane.phase * half - green_start) % (2 * half)))
 
+    def ensure_green(self, connector: int, seconds: float) -> None:
+        """Lengthen the green of ``connector``'s node (both phases) to at least ``seconds``."""
+        lane = self.net.lanes[connector]
+        if lane.node in self.plans:
+            green, off = self.plans[lane.node]
+            self.plans[lane.node] = (max(green, seconds), off)
+
     def green_s(self, connector: int) -> float:
         lane = self.net.lanes[connector]
         return self.plans[lane.node][0] if lane.node in self.plans else np.inf
