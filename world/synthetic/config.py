@@ -131,6 +131,12 @@ class EgoConfig:
     # that sees them (and cut in without looking); kept so that registries written with it load.
     lane_change_share: float = 0.0
     comfortable_decel: float = 3.0
+    # The ego's curve speed: sqrt(max_lateral_accel / curvature), below traffic's 2.0 (about
+    # 13 km/h in a 10 m right turn). Tracked by the scorer from a token that starts mid-turn
+    # (steering 0, the devkit's initial state), the box swings out by ~4 s x the yaw rate and
+    # back towards the exit arm's kerb: at 2.0 m/s² that left the lane on 14 of 715 tokens
+    # (seed 4040), 4 at 1.2.
+    max_lateral_accel: float = 1.2
 
 
 @dataclass(frozen=True)

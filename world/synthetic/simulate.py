@@ -148,7 +148,10 @@ def simulate_log(
         f.index: np.array([net.lanes[int(lid)].speed_limit for lid in f.lane_at]) for f in vehicles
     }
     curve_v = {
-        f.index: np.sqrt(tc.max_lateral_accel / np.maximum(np.abs(f.kappa_at), 1e-4))
+        f.index: np.sqrt(
+            (ec.max_lateral_accel if f is ego else tc.max_lateral_accel)
+            / np.maximum(np.abs(f.kappa_at), 1e-4)
+        )
         for f in vehicles
     }
     ego_v = np.minimum(limits[ego.index] * ego.desired_factor, curve_v[ego.index])
