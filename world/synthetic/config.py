@@ -53,7 +53,14 @@ class RoadConfig:
     max_turn: float = 2.3  # rad; sharper movements (U-turn-like) get no connector
     max_curvature: float = 1.0 / 90.0
     roundabout_radius: tuple[float, float] = (18.0, 26.0)
-    roundabout_gap_deg: float = 12.0
+    # Ring angle left on either side of an arm for its entry and exit connectors (at most half
+    # the arm spacing less 5°). An entry that turns 90° from the radial arm onto the ring within
+    # that angle needs about 30° for a 13-19 m radius; 12° gave 4 m, which no box fits.
+    roundabout_gap_deg: float = 30.0
+    # Circulatory lane width of a roundabout over the lane width: single-lane roundabouts are
+    # built 4.9-6.1 m wide (FHWA), so a car swept along the ring's S-curves (entry right, ring
+    # left, exit right) keeps its box on it.
+    roundabout_lane_factor: float = 1.5
     walkway_width: tuple[float, float] = (2.0, 3.5)
     kerb_height: float = 0.15
     crosswalk_width: float = 4.0
@@ -117,9 +124,19 @@ class EgoConfig:
     rear_axle_to_center: float = 1.461
     initial_speed_factor: tuple[float, float] = (0.0, 1.0)
     desired_speed_factor: tuple[float, float] = (0.85, 1.0)
+    # A lane change where a later roadblock of the route needs another lane (none of the
+    # layouts has one today: the ego starts in a lane that serves its route).
     lane_change_length: tuple[float, float] = (35.0, 55.0)
-    lane_change_share: float = 0.35
+    # Unused: voluntary lane changes inside a log fail the scorer's lane keeping on every token
+    # that sees them (and cut in without looking); kept so that registries written with it load.
+    lane_change_share: float = 0.0
     comfortable_decel: float = 3.0
+    # The ego's curve speed: sqrt(max_lateral_accel / curvature), below traffic's 2.0 (about
+    # 13 km/h in a 10 m right turn). Tracked by the scorer from a token that starts mid-turn
+    # (steering 0, the devkit's initial state), the box swings out by ~4 s x the yaw rate and
+    # back towards the exit arm's kerb: at 2.0 m/s² that left the lane on 14 of 715 tokens
+    # (seed 4040), 4 at 1.2.
+    max_lateral_accel: float = 1.2
 
 
 @dataclass(frozen=True)

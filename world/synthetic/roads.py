@@ -279,16 +279,31 @@ class NetworkBuilder:
             if not incoming or not outgoing:
                 continue
             polys: list[Polygon] = []
+            ends: list[LineString] = []
             for gi in incoming:
                 for go in outgoing:
                     if gi.road == go.road or abs(_turn_angle(self.net, gi, go)) > self.cfg.max_turn:
                         continue
                     polys += self._connector_group(node, gi, go, incoming, outgoing)
+                    ends += [self._end_edge(gi, -1), self._end_edge(go, 0)]
             if polys:
                 iid = self.ids()
                 node.intersection = iid
-                self.net.intersections[iid] = _single(shapely.union_all(polys).convex_hull)
+                hull = shapely.union_all(polys + ends).convex_hull
+                self.net.intersections[iid] = _single(hull)
         return self.net
+
+    def _end_edge(self, group: Group, end: int) -> LineString:
+        """The edge across a roadblock's end (``end`` = -1) or start (0).
+
+        The intersection polygon takes it in, so that it closes on the roadblock polygons: the
+        connectors' flat caps alone are square to the first chord of a curved baseline, not to
+        the lane end, which leaves slivers of non-drivable area a few centimetres wide where a
+        box corner crossing the seam is off the drivable area.
+        """
+        left = self.net.lanes[group.lanes[0]].left[end]
+        right = self.net.lanes[group.lanes[-1]].right[end]
+        return LineString([left, right])
 
     def _roadblocks(self) -> list[Group]:
         return [g for g in self.net.groups.values() if g.kind == "roadblock"]
@@ -536,11 +551,14 @@ def layout_roundabout(b: NetworkBuilder) -> NetworkBuilder:
     base = float(rng.uniform(-np.pi, np.pi))
     angles = [base + k * 2 * np.pi / n_arms + float(rng.uniform(-0.2, 0.2)) for k in range(n_arms)]
     radius = float(rng.uniform(*cfg.roundabout_radius))
-    gap = np.radians(cfg.roundabout_gap_deg)
+    spacing = min(float(geo.wrap(angles[(k + 1) % n_arms] - angles[k])) % (2 * np.pi)
+                  for k in range(n_arms))  # fmt: skip
+    gap = min(np.radians(cfg.roundabout_gap_deg), 0.5 * spacing - np.radians(5.0))
     center = b.net.origin
     ring_nodes = [
         b.node(center + radius * np.array([np.cos(a), np.sin(a)]), "junction") for a in angles
     ]
+    ring_width = width * cfg.roundabout_lane_factor
     for k in range(n_arms):
         a0, a1 = angles[k] + gap, angles[(k + 1) % n_arms] - gap
         a1 = a1 + 2 * np.pi if a1 < a0 else a1
@@ -549,14 +567,14 @@ def layout_roundabout(b: NetworkBuilder) -> NetworkBuilder:
             ref,
             1,
             0,
-            width,
+            ring_width,
             min(speed, 9.0),
             ring_nodes[k],
             ring_nodes[(k + 1) % n_arms],
             walkways=False,
         )
     for k, angle in enumerate(angles):
-        start = center + (radius + width + cfg.junction_margin + 6.0) * np.array(
+        start = center + (radius + ring_width + cfg.junction_margin + 6.0) * np.array(
             [np.cos(angle), np.sin(angle)]
         )
         length = float(rng.uniform(*cfg.arm_length))

@@ -20,6 +20,7 @@ from artemis.world.synthetic.traffic import (
     Signals,
     StaticObject,
     conflict_sets,
+    crosswalk_gaps,
     idm,
     obstacles_on_path,
     spawn_pedestrians,
@@ -134,14 +135,23 @@ def simulate_log(
     scenery = spawn_buildings(net, rng, tc.buildings_per_100m)
     signals = Signals(net, tc, rng)
     conflicts = conflict_sets(net)
+    crossings: dict[tuple[int, int], tuple[float, float] | None] = {}
+    crosswalk_setback = cfg.road.crosswalk_width / 2 + 1.0
     vehicles = [ego, *traffic]
     setbacks = stop_setbacks(net)
     entries = {f.index: f.connector_entries(net, setbacks) for f in vehicles}
+    junctions = {
+        f.index: [(s_c, s_c + net.lanes[c].length, s_stop) for s_c, c, s_stop in entries[f.index]]
+        for f in vehicles
+    }
     limits = {
         f.index: np.array([net.lanes[int(lid)].speed_limit for lid in f.lane_at]) for f in vehicles
     }
     curve_v = {
-        f.index: np.sqrt(tc.max_lateral_accel / np.maximum(np.abs(f.kappa_at), 1e-4))
+        f.index: np.sqrt(
+            (ec.max_lateral_accel if f is ego else tc.max_lateral_accel)
+            / np.maximum(np.abs(f.kappa_at), 1e-4)
+        )
         for f in vehicles
     }
     ego_v = np.minimum(limits[ego.index] * ego.desired_factor, curve_v[ego.index])
@@ -183,6 +193,7 @@ def simulate_log(
         for k, f in enumerate(alive):
             others = np.concatenate([np.delete(rows, k, axis=0), ped_rows, static_rows])
             obs = obstacles_on_path(f, others, tc.lookahead_m, tc.lateral_leader_margin)
+            obs += crosswalk_gaps(f, peds, crossings, crosswalk_setback, junctions[f.index])
             stop = _stop_point(
                 f,
                 t,
@@ -241,7 +252,9 @@ def _align_ego_signal(
     Unconditioned fixed-time plans leave the ego standing at a red for most of a short log;
     conditioning on a free-flow estimate of its arrival keeps stops to a few seconds (a red
     for ``ego_red_wait_s`` after arrival) and the ego mostly moving, as in NAVSIM's logs. A
-    green leaves time to clear the whole connector: the scorer's red light is its polygon.
+    green leaves time to clear the whole connector: the scorer's red light is its polygon. The
+    node's green is lengthened, where it is shorter, to what clearing takes from a standstill
+    at the stop line (a long left turn at turning speed, after a red) plus the margin.
     """
     tc = cfg.traffic
     front = ego.s + ego.length / 2
@@ -256,6 +269,9 @@ def _align_ego_signal(
     v_c = max(float(np.min(speeds[on_c])) if on_c.any() else v1, 1.0)
     clear = s_entry - s_stop + (float(np.ptp(ego.s_table[on_c])) if on_c.any() else 0.0)
     clear += ego.length
+    ramp = v_c**2 / (2 * a)  # distance to reach the connector's speed from rest
+    from_rest = v_c / a + (clear - ramp) / v_c if clear > ramp else float(np.sqrt(2 * clear / a))
+    signals.ensure_green(c, from_rest + tc.ego_green_margin_s)
     t1 = (v1 - v0) / a
     d1 = 0.5 * (v0 + v1) * t1
     accelerating = (-v0 + np.sqrt(v0**2 + 2 * a * dist)) / a
@@ -358,11 +374,14 @@ def _due_first(
 
 
 def _step_pedestrians(peds: list[Pedestrian], ego: Follower, t: float, dt: float) -> None:
+    """Walk; a crossing pedestrian waits at the kerb while the ego is moving and within 30 m
+    or 4 s of the crosswalk (then the ego yields to them, see ``traffic.crosswalk_gaps``)."""
     ex, ey, _ = ego.pose()
     for p in peds:
         if p.crossing and p.s == 0.0:
             mid = p.path.mean(axis=0)
-            if t < p.start_time or (np.hypot(mid[0] - ex, mid[1] - ey) < 30.0 and ego.v > 1.0):
+            near = np.hypot(mid[0] - ex, mid[1] - ey) < max(30.0, 4.0 * ego.v)
+            if t < p.start_time or (near and ego.v > 1.0):
                 p.v = 0.0
                 continue
         p.v = p.speed if p.s < p.s_table[-1] else 0.0
