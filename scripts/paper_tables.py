@@ -151,8 +151,18 @@ def _relative(command: list[str]) -> list[str]:
     return out
 
 
+def _commit() -> str:
+    done = subprocess.run(
+        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT, check=False
+    )
+    return done.stdout.strip() or "unknown"
+
+
 def prepare() -> None:
     log = WORK / "prepare.log"
+    WORK.mkdir(parents=True, exist_ok=True)
+    if not (WORK / "data_commit.txt").is_file():
+        (WORK / "data_commit.txt").write_text(_commit() + "\n")
     for split, (logs, seed) in SPLITS.items():
         if (DATA / "navsim_logs" / split).is_dir():
             continue
@@ -283,6 +293,8 @@ def run_row(row: Row) -> Path:
         "changes": row.changes,
         "schedule": SCHEDULE if row.trained else None,
         "splits": {k: {"logs": n, "seed": s} for k, (n, s) in SPLITS.items()},
+        "data_commit": (WORK / "data_commit.txt").read_text().strip(),
+        "code_commit": _commit(),
         "commands": [shlex.join(c) for c in commands],
         "means": summary["means"],
         "tokens": summary["valid"],
