@@ -1,6 +1,6 @@
 """Write ``examples/scene``: one synthetic test scene as plain files, for the README and the demo.
 
-The scene is a frame of log 5 of the synthetic ``test`` split with seed 2 (the split the demo
+The scene is a frame of log 0 of the synthetic ``test`` split with seed 2 (the split the demo
 bundle is evaluated on, never trained on): a right turn at a 4-way junction with traffic. The
 folder holds what a client sends (the three front cameras, the merged LiDAR sweep, the ego
 state) and, for comparison, what the human driver did next.
@@ -25,7 +25,7 @@ from artemis.world.synthetic.generate import generate_log
 from artemis.world.targets import trajectory_target
 
 ROOT = Path(__file__).resolve().parents[1]
-SPLIT, SEED, LOG_INDEX, TOKEN = "test", 2, 5, "1ca489f5437ef5f1"
+SPLIT, SEED, LOG_INDEX, TOKEN = "test", 2, 0, "630b29cab287dedd"
 CAMERAS = ("CAM_L0", "CAM_F0", "CAM_R0")
 
 

@@ -23,7 +23,7 @@ from artemis.cli import COMMANDS  # noqa: E402
 
 README = ROOT / "README.md"
 README_URL = "http://127.0.0.1:8000"
-EXAMPLE_TOKEN = "1ca489f5437ef5f1"
+EXAMPLE_TOKEN = "630b29cab287dedd"
 # Run for real, in a scratch folder holding a link to examples/; the environment prefix
 # (.venv-serve/bin or .venv/bin) becomes this interpreter's, and ARTEMIS_URL the test server.
 RUN_AS_WRITTEN = (
