@@ -7,8 +7,8 @@ split), ``--trajectories FILE`` ({token: [[x, y, heading] × 8]}, current ego fr
 service runs it) or ``--url URL`` (a running service, through the artemis_client SDK). Model
 planners plan every token first in this process; the poses are then scored in parallel.
 ``--checkpoint`` also writes each token's routing (the experts that ran and the router's
-softmax per step)
-to ``routing.json``; ``--force-expert K`` plans with private expert K alone (no retraining).
+softmax per step) to ``routing.json``; ``--force-expert K`` plans with private expert K alone
+(no retraining).
 ``--by scenario`` also breaks every score down by the split's scenario labels (layout,
 manoeuvre, events; ``world/scenarios.py``) into ``by_scenario.json`` and a printed table.
 """
