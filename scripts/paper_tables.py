@@ -259,11 +259,14 @@ def routing_statistics(eval_dir: Path) -> dict[str, Any] | None:
         if scenario:
             groups.setdefault(f"layout={scenario['layout']}", []).append(token)
             groups.setdefault(f"manoeuvre={scenario['manoeuvre']}", []).append(token)
+    steps = [step for t in routing for step in routing[t]["topk"]]
+    in_steps = [sum(e in step for step in steps) / max(len(steps), 1) for e in range(experts)]
     weights = np.asarray([routing[t]["weights"] for t in routing])  # [N, T, E]
     entropy = -(weights * np.log(np.clip(weights, 1e-12, None))).sum(-1).mean(0)
     return {
         "experts": experts,
         "share": share(list(routing)),
+        "in_steps": in_steps,
         "share_by": {k: {"tokens": len(v), "share": share(v)} for k, v in sorted(groups.items())},
         "entropy_per_step": entropy.tolist(),
         "entropy_max": float(np.log(experts)),

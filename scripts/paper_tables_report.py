@@ -104,23 +104,33 @@ def routing_markdown(result: dict) -> str:
 
 
 def _contrasting_tokens(data: Path) -> dict[str, str]:
-    """A turn, a stop and a follow from the test split's scenario labels (first of each)."""
+    """A turn, a stop and a follow of the test split: the first token (in token order) whose
+    labels and human future show it (a turn turns over 0.5 rad in 4 s, a stop at a red light
+    or stop line ends within 3 m, a follow has a braking lead or drives on past 15 m)."""
+    from artemis.world.navsim.scene import SceneLoader
     from artemis.world.scoring.breakdown import split_token_labels
     from artemis.world.scoring.evaluate import NAVTEST_FILTER
 
     labels = split_token_labels(data, "test", NAVTEST_FILTER)
+    loader = SceneLoader(data, "test", NAVTEST_FILTER)
+
+    def future(token: str) -> np.ndarray:
+        return loader.get_scene(token).ego_future_trajectory(8)
+
     wanted = {
-        "turn": lambda x: x["manoeuvre"] in ("left", "right"),
-        "stop": lambda x: "red_light" in x["events"] or "stop_line" in x["events"],
-        "follow": lambda x: (
+        "turn": lambda x, t: x["manoeuvre"] in ("left", "right") and abs(future(t)[-1, 2]) > 0.5,
+        "stop": lambda x, t: (
+            bool({"red_light", "stop_line"} & set(x["events"])) and future(t)[-1, 0] < 3.0
+        ),
+        "follow": lambda x, t: (
             "lead_vehicle_braking" in x["events"]
-            or (x["manoeuvre"] == "straight" and not x["events"])
+            or (x["manoeuvre"] == "straight" and not x["events"] and future(t)[-1, 0] > 15.0)
         ),
     }
     picks: dict[str, str] = {}
     for name, test in wanted.items():
         token = next(
-            (t for t, x in sorted(labels.items()) if test(x) and t not in picks.values()), None
+            (t for t, x in sorted(labels.items()) if t not in picks.values() and test(x, t)), None
         )
         if token is not None:
             picks[name] = token
@@ -173,6 +183,32 @@ def proposals_png(checkpoint: Path, data: Path, path: Path) -> list[str]:
     return list(picks.values())
 
 
+def specialisation_summary(stats: dict) -> str:
+    """A plain reading of the routing shares: which experts never run, which run always, and
+    for the others the layouts where their share is highest and lowest."""
+    share, in_steps = stats["share"], stats.get("in_steps", stats["share"])
+    experts = range(stats["experts"])
+    unused = [f"expert_{e}" for e in experts if share[e] < 0.01]
+    always = [f"expert_{e} ({100 * in_steps[e]:.0f} %)" for e in experts if in_steps[e] >= 0.8]
+    layouts = {k: v for k, v in stats["share_by"].items() if k.startswith("layout=")}
+    lines = []
+    if unused:
+        lines.append(f"Never chosen: {', '.join(unused)} (under 1 % of the expert runs).")
+    if always:
+        lines.append(f"Chosen at 80 % of the steps or more: {', '.join(always)}.")
+    for e in experts:
+        name = f"expert_{e}"
+        if name in unused or in_steps[e] >= 0.8 or not layouts:
+            continue
+        ranked = sorted(layouts.items(), key=lambda kv: kv[1]["share"][e])
+        low, high = ranked[0], ranked[-1]
+        lines.append(
+            f"{name}: {100 * high[1]['share'][e]:.0f} % of the runs on {high[0][7:]}, "
+            f"{100 * low[1]['share'][e]:.0f} % on {low[0][7:]}."
+        )
+    return " ".join(lines)
+
+
 def write_report(
     results_dir: Path,
     rows: Mapping[str, Any],
@@ -215,6 +251,7 @@ def write_report(
     if routed:
         parts += ["## Expert specialisation (ARTEMIS, seed " + str(routed[0]["seed"]) + ")", ""]
         parts += [routing_markdown(routed[0]), ""]
+        parts += [specialisation_summary(routed[0]["routing"]), ""]
         if checkpoint is not None and checkpoint.is_file() and data is not None:
             png = results_dir / "proposals.png"
             tokens = proposals_png(checkpoint, data, png)
