@@ -186,6 +186,5 @@ def label_log(sim: SimResult, log_name: str) -> ScenarioLabel:
     """The scenario of a simulated log (the manoeuvre over the stretch its keyframes drive,
     plus the 4 s after the last one)."""
     ego_s = [kf.ego_s for kf in sim.keyframes]
-    speed = max((kf.speed for kf in sim.keyframes[-1:]), default=0.0)
-    s_hi = ego_s[-1] + 4.0 * speed
+    s_hi = ego_s[-1] + 4.0 * sim.keyframes[-1].speed
     return ScenarioLabel(log_name, sim.net.layout, manoeuvre(sim, ego_s[0], s_hi), events(sim))
