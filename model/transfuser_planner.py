@@ -57,9 +57,6 @@ class TransfuserPlanner(nn.Module):
             "waypoint_scale", torch.tensor(config.waypoint_scale), persistent=False
         )
 
-    def set_dispatch(self, mode: str) -> None:
-        """No experts to dispatch (kept so training and export can call it on any planner)."""
-
     def encode_ego(self, status: Tensor) -> Tensor:
         """The ego-status token [B,D] (navsim's ``_status_encoding``)."""
         if status.ndim != 2 or status.shape[1] != STATUS_DIM:
