@@ -102,7 +102,11 @@ class ArtemisAgent(AbstractAgent):
 
     def get_sensor_config(self) -> SensorConfig:
         """The three front cameras (or the bundle's) and the LiDAR, current frame only."""
-        cameras = BundleBackend.cameras_of(self._bundle) if self._bundle else ServiceBackend.cameras
+        cameras = (
+            BundleBackend.cameras_of(self._bundle)
+            if self._bundle
+            else ServiceBackend.request_cameras()
+        )
         wanted = {name.lower() for name in cameras}
         frames = [CURRENT_FRAME]
         return SensorConfig(

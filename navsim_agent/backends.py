@@ -15,9 +15,6 @@ import numpy as np
 from artemis.core import features
 from artemis.navsim_agent.inputs import FrameInputs
 
-#: The cameras of the service's ``/plan`` contract (the SDK's ``CAMERAS``).
-SERVICE_CAMERAS: tuple[str, ...] = ("cam_l0", "cam_f0", "cam_r0")
-
 
 class Backend(Protocol):
     cameras: Sequence[str]
@@ -79,7 +76,12 @@ class ServiceBackend:
     little. The service is waited for up to ``ready_wait_s`` at start.
     """
 
-    cameras = SERVICE_CAMERAS
+    @staticmethod
+    def request_cameras() -> tuple[str, ...]:
+        """The cameras of the service's ``/plan`` contract, as the SDK sends them."""
+        from artemis_client.builders import CAMERAS
+
+        return CAMERAS
 
     def __init__(
         self,
@@ -91,6 +93,7 @@ class ServiceBackend:
     ) -> None:
         from artemis_client import ArtemisClient
 
+        self.cameras = self.request_cameras()
         self.client = ArtemisClient(url, api_key=api_key, timeout_s=timeout_s)
         self.url = url
         self.image_format = image_format.upper()
