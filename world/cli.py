@@ -31,16 +31,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _cameras(text: str) -> tuple[str, ...]:
-    from artemis.world.synthetic.config import CAMERA_YAW_DEG
-
-    names = tuple(n.strip().upper() for n in text.split(",") if n.strip())
-    unknown = [n for n in names if n not in CAMERA_YAW_DEG]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(
-            f"--cameras: {', '.join(unknown) or 'none given'}; expected names among "
-            f"{','.join(CAMERA_YAW_DEG)}"
-        )
-    return names
+    """``CAM_F0,CAM_L0`` → names; ``WorldConfig.with_cameras`` checks them."""
+    return tuple(n.strip() for n in text.split(",") if n.strip())
 
 
 def _weights(text: str) -> dict[str, float]:
@@ -128,14 +120,14 @@ def generate(args: argparse.Namespace) -> int:
     cfg = WorldConfig()
     if args.image_size:
         cfg = cfg.with_image_size(*args.image_size)
-    if args.cameras:
-        cfg = cfg.with_cameras(args.cameras)
-    if args.layouts or args.turns:
-        try:
+    try:
+        if args.cameras is not None:
+            cfg = cfg.with_cameras(args.cameras)
+        if args.layouts or args.turns:
             cfg = cfg.with_mix(args.layouts, args.turns)
-        except ValueError as exc:
-            print(f"artemis world generate: {exc}", file=sys.stderr)
-            return 2
+    except ValueError as exc:
+        print(f"artemis world generate: {exc}", file=sys.stderr)
+        return 2
     bar = tqdm(total=args.scenes, desc=f"world {args.split}", unit="log")
     tokens = 0
     for summary in generate_split(
