@@ -223,18 +223,10 @@ def test_cli_plan_prints_json_only_when_asked(
 
 
 def test_cli_plan_folder_matches_scene_token(
-    server: ServerProcess, scene_dir: Path, tmp_path: Path, capsys
+    server: ServerProcess, scene_dir: Path, capsys
 ) -> None:
-    folder = tmp_path / "scene"
-    folder.mkdir()
-    for name in CAMERAS:
-        (folder / f"{name.upper()}.jpg").write_bytes(
-            (scene_dir / f"{name.upper()}.jpg").read_bytes()
-        )
-    (folder / "lidar.pcd").write_bytes((scene_dir / "lidar.pcd").read_bytes())
-    ego = json.loads((scene_dir / "ego.json").read_text())
-    (folder / "scene.json").write_text(json.dumps({"ego": ego}))
-    assert cli_main(["plan", "--url", server.url, "--folder", str(folder), "--json"]) == 0
+    # scene_dir is a scene folder as request_from_folder reads it (cameras, lidar, scene.json).
+    assert cli_main(["plan", "--url", server.url, "--folder", str(scene_dir), "--json"]) == 0
     by_folder = json.loads(capsys.readouterr().out)
     assert cli_main([*_cli_plan_args(server, scene_dir), "--json"]) == 0
     by_token = json.loads(capsys.readouterr().out)

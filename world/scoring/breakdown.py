@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from artemis.world.scenarios import groups, read_scenarios, token_scenarios
-from artemis.world.scoring.evaluate import EPDMS_TABLE, PDMS_TABLE, summarize
+from artemis.world.scoring.evaluate import EPDMS_TABLE, PDMS_TABLE, nan_to_none, summarize
 from artemis.world.tokens import list_tokens
 
 BY_SCENARIO_JSON = "by_scenario.json"
@@ -72,9 +72,7 @@ def breakdown_table(entries: Sequence[Mapping[str, Any]]) -> str:
 
 def write_breakdown(out_dir: Path, entries: Sequence[Mapping[str, Any]], meta: dict) -> Path:
     path = Path(out_dir) / BY_SCENARIO_JSON
-    clean = [
-        {**e, "means": {k: (None if v != v else v) for k, v in e["means"].items()}} for e in entries
-    ]
+    clean = [{**e, "means": {k: nan_to_none(v) for k, v in e["means"].items()}} for e in entries]
     path.write_text(json.dumps({**meta, "groups": clean}, indent=1))
     return path
 

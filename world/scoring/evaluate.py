@@ -176,7 +176,8 @@ def summary_table(summary: dict[str, Any], title: str = "") -> str:
     return "\n".join(lines)
 
 
-def _clean(value: Any) -> Any:
+def nan_to_none(value: Any) -> Any:
+    """NaN as JSON's null (json.dumps would write the non-standard NaN)."""
     if isinstance(value, float) and math.isnan(value):
         return None
     return value
@@ -203,7 +204,7 @@ def write_results(out_dir: Path, rows: list[dict[str, Any]], summary: dict[str, 
         )
     per_token = {
         r["token"]: {
-            k: _clean(v)
+            k: nan_to_none(v)
             for k, v in r.items()
             if k not in ("token", "simulated_states", "traceback")
         }
@@ -212,7 +213,7 @@ def write_results(out_dir: Path, rows: list[dict[str, Any]], summary: dict[str, 
     files["results_json"].write_text(json.dumps({**meta, "tokens": per_token}, indent=1))
     files["summary"].write_text(
         json.dumps(
-            {**meta, **summary, "means": {k: _clean(v) for k, v in summary["means"].items()}},
+            {**meta, **summary, "means": {k: nan_to_none(v) for k, v in summary["means"].items()}},
             indent=1,
         )
     )
