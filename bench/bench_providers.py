@@ -75,7 +75,7 @@ def graph_inputs(runtime: PlannerRuntime, seed: int = 0) -> dict[str, list[dict[
         "refinement": [
             {
                 "trajectory": rng.normal(0, 5, (1, runtime.num_steps, 3)).astype(np.float32),
-                "bev_semantic": perception["bev_semantic"],
+                "semantic_features": perception["semantic_features"],
                 "agent_queries": perception["agent_queries"],
                 "ego_query": perception["ego_query"],
             }

@@ -5,7 +5,8 @@ calibrated on random inputs and the Gaussian head calmed to a trained head's ran
 (:mod:`artemis.export.parity`), so the paper config is as well conditioned as a trained
 model; the export runs the usual parity gate.
 
-Usage: ``python bench/random_bundle.py --config paper --out runs/bench/paper [--seed 0]``
+Usage: ``python bench/random_bundle.py --config paper --out runs/bench/paper [--seed 0]
+[--decoder-precision int8]``
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--parity-batch", type=int, default=1)
+    parser.add_argument("--decoder-precision", choices=("fp32", "int8"), default="fp32")
     args = parser.parse_args()
     start = time.perf_counter()
     result = export_bundle(
@@ -43,6 +45,7 @@ def main() -> None:
             name=f"artemis-{args.config}-random-{args.seed}",
             data=f"random weights (seed {args.seed}), BatchNorm calibrated on random inputs",
             parity_batch=args.parity_batch,
+            decoder_precision=args.decoder_precision,
             force=True,
         ),
     )

@@ -2,7 +2,7 @@
 
 A bundle is a directory holding ``manifest.json`` plus the ONNX graphs it names: perception,
 the BEV keys/values, the step encoder and router, one graph per expert, the step head and the
-refinement (format 2, the sparse layout). The manifest is the single description of the
+refinement (format 3, the sparse layout). The manifest is the single description of the
 bundle: model config, preprocessing parameters, trajectory sampling, expert layout, every
 graph's file, sha256 and I/O signature, the precision of each graph group, the preferred
 execution provider per group and the provenance.
@@ -26,12 +26,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from artemis.core.config import DRIVING_COMMANDS
 
 MANIFEST_FILE = "manifest.json"
-MANIFEST_FORMAT = 2
+MANIFEST_FORMAT = 3
 HASH_CHUNK_BYTES = 1 << 20
 
 # Format 2 splits the decoder step so the service runs only the experts a row needs (sparse
 # MoE): the step encoder and router, one graph per expert, the Gaussian head, and the BEV keys
-# and values of every expert layer computed once per plan. The fixed graphs and their I/O
+# and values of every expert layer computed once per plan. Format 3 moves the refinement's
+# semantic features F_sem (a function of the BEV semantic map alone) into perception, so they
+# are computed once per plan, not once per refined trajectory. The fixed graphs and their I/O
 # names (the exporter writes them, the runtime drives them); every expert graph has EXPERT_IO.
 GRAPH_NAMES: tuple[str, ...] = ("perception", "bev_kv", "step_encoder", "step_head", "refinement")
 PERCEPTION_INPUTS: tuple[str, ...] = ("camera", "lidar", "status")
@@ -43,6 +45,7 @@ PERCEPTION_OUTPUTS: tuple[str, ...] = (
     "agent_states",
     "agent_logits",
     "agent_queries",
+    "semantic_features",
 )
 BEV_KV_IO: tuple[tuple[str, ...], tuple[str, ...]] = (("bev_tokens",), ("bev_keys", "bev_values"))
 STEP_ENCODER_IO: tuple[tuple[str, ...], tuple[str, ...]] = (
@@ -57,7 +60,12 @@ EXPERT_IO: tuple[tuple[str, ...], tuple[str, ...]] = (
     ("context", "bev_keys", "bev_values"),
     ("expert_output",),
 )
-REFINEMENT_INPUTS: tuple[str, ...] = ("trajectory", "bev_semantic", "agent_queries", "ego_query")
+REFINEMENT_INPUTS: tuple[str, ...] = (
+    "trajectory",
+    "semantic_features",
+    "agent_queries",
+    "ego_query",
+)
 REFINEMENT_OUTPUTS: tuple[str, ...] = ("refined_trajectory",)
 GRAPH_IO: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "perception": (PERCEPTION_INPUTS, PERCEPTION_OUTPUTS),
@@ -94,6 +102,12 @@ def check_format(value: Any) -> int:
             "manifest format 1 (one dense decoder_step graph) is no longer served; re-export "
             "the checkpoint with `artemis export` for format 2 (sparse experts, BEV keys and "
             "values once per plan)"
+        )
+    if value == 2:
+        raise ValueError(
+            "manifest format 2 (the refinement graph computes the semantic features of every "
+            "trajectory itself) is no longer served; re-export the checkpoint with "
+            "`artemis export` for format 3 (semantic features once per plan, in perception)"
         )
     if value != MANIFEST_FORMAT:
         raise ValueError(

@@ -28,7 +28,13 @@ from artemis.core.manifest import (
     Provenance,
 )
 from artemis.export.bundle import git_commit, write_manifest
-from artemis.export.onnx_export import DEFAULT_OPSET, ExportError, expert_names, export_graphs
+from artemis.export.onnx_export import (
+    ATTENTION_OPSET,
+    DEFAULT_OPSET,
+    ExportError,
+    expert_names,
+    export_graphs,
+)
 from artemis.export.parity import FP32_TOLERANCE_M, ParityReport, check_parity, random_inputs
 from artemis.export.quantize import (
     DECODER_INT8_METHOD,
@@ -66,6 +72,7 @@ class ExportOptions:
     calibration_split: str | None = None
     quantization: QuantizationConfig = field(default_factory=QuantizationConfig)
     opset: int = DEFAULT_OPSET
+    attention_opset: int = ATTENTION_OPSET
     name: str | None = None
     version: str = artemis.__version__
     data: str | None = None
@@ -214,7 +221,13 @@ def export_bundle(
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
-        export_graphs(model, work, options.opset)
+        export_graphs(
+            model,
+            work,
+            options.opset,
+            attention_opset=options.attention_opset,
+            execution=options.execution,
+        )
         precision = reduce_perception_precision(work, config, options)
         precision = reduce_decoder_precision(work, config, options, precision)
         command_to_expert = dict(zip(DRIVING_COMMANDS, config.planner.command_experts))

@@ -23,7 +23,7 @@ from artemis.export.build import (
     read_checkpoint,
 )
 from artemis.export.bundle import checkpoint_provenance
-from artemis.export.onnx_export import DEFAULT_OPSET, ExportError
+from artemis.export.onnx_export import ATTENTION_OPSET, DEFAULT_OPSET, ExportError
 from artemis.export.quantize import QuantizationConfig
 
 DEFAULT_EXECUTION_TEXT = ", ".join(
@@ -53,7 +53,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=QuantizationConfig.calibration_samples,
         help="samples used to calibrate int8",
     )
-    parser.add_argument("--opset", type=int, default=DEFAULT_OPSET)
+    parser.add_argument(
+        "--opset",
+        type=int,
+        default=DEFAULT_OPSET,
+        help="opset of the graphs planned on OpenVINO (its ONNX frontend lacks Attention)",
+    )
+    parser.add_argument(
+        "--attention-opset",
+        type=int,
+        default=ATTENTION_OPSET,
+        help="opset of the graphs planned on the CPU provider (23: fused Attention operator)",
+    )
     parser.add_argument("--name", help="bundle name (default: artemis-<config name>)")
     parser.add_argument("--version", help="bundle version (default: the package version)")
     parser.add_argument("--data", help="training data description for the provenance")
@@ -127,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                 QuantizationConfig(), calibration_samples=args.calibration_samples
             ),
             opset=args.opset,
+            attention_opset=args.attention_opset,
             name=args.name,
             data=args.data,
             scores=read_scores(args.scores) if args.scores else None,

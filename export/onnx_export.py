@@ -1,11 +1,12 @@
-"""Torch → ONNX: the graphs of a bundle (manifest format 2) through the dynamo exporter.
+"""Torch → ONNX: the graphs of a bundle (manifest format 3) through the dynamo exporter.
 
 Each graph is a thin wrapper over the model's own modules and methods, so the exported
 computation is the trained one (no re-implementation):
 
 * ``perception.onnx``: (camera, lidar, status) → bev_tokens, ego_query (Q_s), plan_queries (the
   initial query buffer, learned queries + positional embedding), bev_semantic, agent_states,
-  agent_logits, agent_queries. The buffer is a perception output because it is the only
+  agent_logits, agent_queries, semantic_features (the refinement's F_sem: it depends on the
+  scene alone, so it is computed once per plan, not once per refined trajectory). The buffer is a perception output because it is the only
   batch-sized constant the loop needs; the runtime then needs no weights outside the graphs.
 * ``bev_kv.onnx``: bev_tokens → the cross-attention keys and values of every layer of every
   expert, [B, experts, layers, heads, N, D/heads] each (private experts, then shared): once
@@ -16,11 +17,18 @@ computation is the trained one (no re-implementation):
   output at C_t's last row [b, D] (:meth:`Expert.forward_last_row`). The runtime routes, groups
   the rows of a step by expert (batch reallocation) and runs each needed expert once.
 * ``step_head.onnx``: Q_{t+1} and noise → μ, σ, waypoint and the query stored in slot t+1.
-* ``refinement.onnx``: (trajectory, bev_semantic, agent_queries, ego_query) → refined
-  trajectory.
+* ``refinement.onnx``: (trajectory, semantic_features, agent_queries, ego_query) → refined
+  trajectory (:meth:`TrajectoryRefinement.refine`).
 
 Every graph has a symbolic ``batch`` dimension (and the decoder graphs a symbolic number of
 context rows) and passes ``onnx.checker`` with ``full_check=True``.
+
+**Opsets.** A graph whose group runs on onnxruntime's CPU provider (by the bundle's execution
+plan) is exported at ``attention_opset`` (23): the exporter turns every
+``scaled_dot_product_attention`` into ONNX's fused ``Attention`` operator, one kernel in place
+of the Reshape/Transpose/MatMul/Softmax chain (an expert graph drops from 481 to 3xx nodes
+after onnxruntime's optimisation, ``bench/bench_decoder_graph.py``). OpenVINO's ONNX frontend
+has no ``Attention``, so a group planned on OpenVINO keeps ``opset`` (18).
 """
 
 from __future__ import annotations
@@ -39,12 +47,14 @@ import torch
 from torch import Tensor, nn
 
 from artemis.core.config import STATUS_DIM
-from artemis.core.manifest import graph_group, graph_io
+from artemis.core.manifest import ExecutionPlan, graph_group, graph_io
 from artemis.model.attention import unpack_attention
 from artemis.model.planner import CONTEXT_PREFIX
 
 DEFAULT_OPSET = 18
 MIN_OPSET = 18
+# ONNX's fused Attention operator (opset 23): onnxruntime >= 1.23 runs it on the CPU provider.
+ATTENTION_OPSET = 23
 EXAMPLE_BATCH = 2  # > 1 so torch.export does not specialise the batch dimension to 1
 MAX_BATCH = 4096
 POSE_DIM = 3
@@ -60,6 +70,7 @@ class PerceptionGraph(nn.Module):
         super().__init__()
         self.perception = model.perception
         self.planner = model.planner
+        self.refinement = model.refinement
 
     def forward(self, camera: Tensor, lidar: Tensor, status: Tensor) -> tuple[Tensor, ...]:
         out = self.perception(camera, lidar)
@@ -73,6 +84,7 @@ class PerceptionGraph(nn.Module):
             out.agent_states,
             out.agent_logits,
             out.agent_queries,
+            self.refinement.semantic_features(out.bev_semantic),
         )
 
 
@@ -82,9 +94,13 @@ class RefinementGraph(nn.Module):
         self.refinement = model.refinement
 
     def forward(
-        self, trajectory: Tensor, bev_semantic: Tensor, agent_queries: Tensor, ego_query: Tensor
+        self,
+        trajectory: Tensor,
+        semantic_features: Tensor,
+        agent_queries: Tensor,
+        ego_query: Tensor,
     ) -> Tensor:
-        return self.refinement(trajectory, bev_semantic, agent_queries, ego_query)
+        return self.refinement.refine(trajectory, semantic_features, agent_queries, ego_query)
 
 
 class BevKeyValuesGraph(nn.Module):
@@ -188,7 +204,7 @@ def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> dict[str, tu
     status[:, 1] = 1.0
     with torch.no_grad():
         perceived = PerceptionGraph(model)(camera, lidar, status)
-        bev_tokens, ego_query, plan_queries, bev_semantic, _, _, agent_queries = perceived
+        bev_tokens, ego_query, plan_queries, _, _, _, agent_queries, semantic = perceived
         bev_keys, bev_values = BevKeyValuesGraph(model)(bev_tokens)
         step = torch.tensor(EXAMPLE_STEP, dtype=torch.int64)
         filled = plan_queries[:, : EXAMPLE_STEP + 1]
@@ -200,7 +216,7 @@ def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> dict[str, tu
         "bev_kv": (bev_tokens,),
         "step_encoder": (filled, ego_query, step),
         "step_head": (context[:, -1], noise),
-        "refinement": (trajectory, bev_semantic, agent_queries, ego_query),
+        "refinement": (trajectory, semantic, agent_queries, ego_query),
     }
     for index, name in enumerate(expert_modules(model)):
         graphs[name] = (context, bev_keys[:, index], bev_values[:, index])
@@ -297,15 +313,38 @@ def graph_wrappers(model: nn.Module) -> dict[str, nn.Module]:
     return wrappers
 
 
-def export_graphs(model: nn.Module, out_dir: Path, opset: int = DEFAULT_OPSET) -> dict[str, Path]:
-    """Write every graph of the bundle as ``<name>.onnx`` into ``out_dir``."""
+def graph_opset(
+    graph: str,
+    execution: ExecutionPlan,
+    opset: int = DEFAULT_OPSET,
+    attention_opset: int = ATTENTION_OPSET,
+) -> int:
+    """The opset ``graph`` is exported at: ``opset`` where its group is planned on OpenVINO
+    (no fused ``Attention`` there), the higher of the two elsewhere (see the module docstring)."""
+    if execution.for_graph(graph).provider == "openvino":
+        return opset
+    return max(opset, attention_opset)
+
+
+def export_graphs(
+    model: nn.Module,
+    out_dir: Path,
+    opset: int = DEFAULT_OPSET,
+    *,
+    attention_opset: int = ATTENTION_OPSET,
+    execution: ExecutionPlan | None = None,
+) -> dict[str, Path]:
+    """Write every graph of the bundle as ``<name>.onnx`` into ``out_dir``, each at its
+    :func:`graph_opset` for the ``execution`` plan (default: every group on the CPU provider)."""
     model = export_model(model)
     examples = example_inputs(model)
     out_dir.mkdir(parents=True, exist_ok=True)
     steps = model.planner.config.num_steps
+    execution = execution or ExecutionPlan()
     paths: dict[str, Path] = {}
     for graph, wrapper in graph_wrappers(model).items():
         path = out_dir / f"{graph}.onnx"
-        export_graph(wrapper.eval(), examples[graph], graph, path, opset, steps)
+        at_opset = graph_opset(graph, execution, opset, attention_opset)
+        export_graph(wrapper.eval(), examples[graph], graph, path, at_opset, steps)
         paths[graph] = path
     return paths

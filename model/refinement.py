@@ -1,7 +1,9 @@
 """Trajectory refinement of ARTEMIS (paper §III-B3).
 
 ``refinement(trajectory [B,T,3], bev_semantic [B,C,H,W] logits, agent_queries [B,A,D],
-ego_query [B,D]) -> [B,T,3]`` (the ``refinement.onnx`` contract).
+ego_query [B,D]) -> [B,T,3]``; serving splits it into :meth:`TrajectoryRefinement.semantic_features`
+(once per plan, in ``perception.onnx``) and :meth:`TrajectoryRefinement.refine` (the
+``refinement.onnx`` contract, once per refined trajectory).
 
 Stage 1, semantic-kinematic optimisation:
 
@@ -171,10 +173,21 @@ class TrajectoryRefinement(nn.Module):
             CrossAttentionRefiner(d, config) for _ in range(config.cross_attention_layers)
         )
 
-    def semantic_stage(self, trajectory: Tensor, bev_semantic: Tensor) -> Tensor:
+    def semantic_features(self, bev_semantic: Tensor) -> Tensor:
+        """F_sem [B, gru_hidden] of the BEV semantic logits [B, C, H, W] (φ_sem).
+
+        It depends on the scene alone, not on the trajectory, so serving computes it once per
+        plan (a perception output) however many trajectories it refines."""
+        batch = bev_semantic.shape[0]
+        if bev_semantic.ndim != 4 or bev_semantic.shape[:2] != (batch, self.num_classes):
+            raise ValueError(
+                f"bev_semantic must be [B,{self.num_classes},H,W], got {tuple(bev_semantic.shape)}"
+            )
+        return self.semantic(bev_semantic)
+
+    def semantic_stage(self, trajectory: Tensor, f_sem: Tensor) -> Tensor:
         """y' by the point-by-point GRU decoder, then ŷ by the kinematic optimiser."""
         normalised = trajectory / self.scale
-        f_sem = self.semantic(bev_semantic)
         _, h_traj = self.trajectory_gru(normalised)
         hidden = self.fusion(torch.cat([f_sem, h_traj[0]], dim=-1))
         previous = torch.zeros_like(normalised[:, 0])
@@ -185,22 +198,31 @@ class TrajectoryRefinement(nn.Module):
             points.append(previous)
         return self.kinematic(torch.stack(points, dim=1) * self.scale)
 
-    def forward(
-        self, trajectory: Tensor, bev_semantic: Tensor, agent_queries: Tensor, ego_query: Tensor
+    def refine(
+        self, trajectory: Tensor, f_sem: Tensor, agent_queries: Tensor, ego_query: Tensor
     ) -> Tensor:
+        """Refine trajectory [B,T,3] given F_sem [B, gru_hidden] (:meth:`semantic_features`),
+        the agent queries [B,A,D] and the ego planning query [B,D] (the ``refinement.onnx``
+        contract)."""
         batch = trajectory.shape[0]
         if trajectory.ndim != 3 or trajectory.shape[1:] != (self.num_steps, 3):
             raise ValueError(
                 f"trajectory must be [B,{self.num_steps},3], got {tuple(trajectory.shape)}"
             )
-        if bev_semantic.ndim != 4 or bev_semantic.shape[:2] != (batch, self.num_classes):
-            raise ValueError(
-                f"bev_semantic must be [{batch},{self.num_classes},H,W], "
-                f"got {tuple(bev_semantic.shape)}"
-            )
-        points = self.semantic_stage(trajectory, bev_semantic)
+        points = self.semantic_stage(trajectory, f_sem)
         state = self.state_init.unsqueeze(0).expand(batch, -1, -1)
         ego = ego_query[:, None]
         for layer in self.cross:
             state, points = layer(state, points, self.scale, agent_queries, ego)
         return points
+
+    def forward(
+        self, trajectory: Tensor, bev_semantic: Tensor, agent_queries: Tensor, ego_query: Tensor
+    ) -> Tensor:
+        if bev_semantic.shape[0] != trajectory.shape[0]:
+            raise ValueError(
+                f"bev_semantic batch {bev_semantic.shape[0]} differs from the trajectory's "
+                f"{trajectory.shape[0]}"
+            )
+        f_sem = self.semantic_features(bev_semantic)
+        return self.refine(trajectory, f_sem, agent_queries, ego_query)

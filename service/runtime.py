@@ -463,10 +463,10 @@ class PlannerRuntime:
         perception: Mapping[str, np.ndarray],
     ) -> np.ndarray:
         """Refine R·B stacked trajectories [R·B,T,3] against their own planning queries."""
-        repeats = trajectory.shape[0] // perception["bev_semantic"].shape[0]
+        repeats = trajectory.shape[0] // perception["semantic_features"].shape[0]
         feeds = {
             "trajectory": trajectory,
-            "bev_semantic": np.tile(perception["bev_semantic"], (repeats, 1, 1, 1)),
+            "semantic_features": np.tile(perception["semantic_features"], (repeats, 1)),
             "agent_queries": np.tile(perception["agent_queries"], (repeats, 1, 1)),
             "ego_query": planning_query,
         }

@@ -10,6 +10,7 @@ import pytest
 from artemis.core.manifest import (
     GRAPH_NAMES,
     MANIFEST_FILE,
+    MANIFEST_FORMAT,
     BundleError,
     Manifest,
     bundle_digest,
@@ -38,7 +39,7 @@ def bundle(tmp_path: Path) -> Path:
         path.write_bytes(bytes([i]) * (100 + i))
         (graphs["experts"] if name in experts else graphs)[name] = _graph(path)
     data = {
-        "format": 2,
+        "format": MANIFEST_FORMAT,
         "name": "artemis-demo",
         "version": "0.1.0",
         "created": "2025-01-01T00:00:00Z",
@@ -134,6 +135,7 @@ def test_invalid_json_is_reported(bundle: Path) -> None:
         (lambda d: d["graphs"]["perception"].update(file="../x.onnx"), r"plain name"),
         (lambda d: d.update(format=99), r"unsupported manifest format 99"),
         (lambda d: d.update(format=1), r"format 1 .* no longer served; re-export"),
+        (lambda d: d.update(format=2), r"format 2 .* no longer served; re-export"),
         (lambda d: d["graphs"]["experts"].pop("expert_4"), r"missing \['expert_4'\]"),
         (lambda d: d["experts"].update(shared_names=[]), r"shared_names has 0 entries"),
         (
