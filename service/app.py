@@ -5,7 +5,8 @@ with thread counts from the CPUs really available; a bad bundle fails start-up. 
 runs in a background thread so ``/healthz`` answers at once while ``/readyz`` and ``/plan``
 say 503 until it is done.
 
-``POST /plan`` decides in this order, the cheap checks first: ready, Content-Type (415),
+``POST /plan`` takes a JSON body or the binary one (``service/parsing.py``) and decides in
+this order, the cheap checks first: ready, Content-Type (415),
 admission (503, from the headers alone), the body within ``read_timeout_s`` (408, 413); then,
 on an admission worker thread and never on the event loop: JSON (400), the strict schema
 (422), decoding (422), planning and the JSON answer. A client that disconnects while its
@@ -51,7 +52,15 @@ from artemis.service.middleware import (
     request_id_of,
 )
 from artemis.service.openapi import build_openapi
-from artemis.service.parsing import is_json_media_type, parse_plan_request, validation_message
+from artemis.service.parsing import (
+    BINARY_MEDIA_TYPE,
+    HEADER_LENGTH,
+    is_binary_media_type,
+    is_json_media_type,
+    parse_binary_plan_request,
+    parse_plan_request,
+    validation_message,
+)
 from artemis.service.pipeline import Planner, Runtime
 from artemis.service.request_body import DisconnectWatch, read_body
 from artemis.service.schemas import ErrorResponse, HealthResponse, PlanResponse
@@ -60,11 +69,12 @@ from artemis.service.settings import ServiceSettings
 log = logging.getLogger(LOGGER_NAME)
 PROTECTED_PATHS = ("/plan", "/experts")
 ERROR_DESCRIPTIONS: dict[int, str] = {
-    400: "malformed JSON (invalid_json, duplicate keys) or HTTP framing (bad_request)",
+    400: "malformed JSON (invalid_json, duplicate keys), a binary body framed otherwise than "
+    "its header says (invalid_binary_body) or HTTP framing (bad_request)",
     401: "missing or wrong bearer token (only with ARTEMIS_API_KEY)",
     408: "the body did not arrive within the read timeout (read_timeout)",
     413: "the body exceeds the size limit (body_too_large)",
-    415: "Content-Type is not JSON (unsupported_media_type)",
+    415: "Content-Type is neither JSON nor application/octet-stream (unsupported_media_type)",
     422: "the body breaks the schema or its content is unusable (the message names the field)",
     500: "this request failed inside the service (runtime_error, internal)",
     503: "overloaded, shutting_down or not_ready; with Retry-After",
@@ -197,13 +207,24 @@ class ServiceState:
         log.info("threads tuned", extra={"threads": self.runtime.group_threads, "timings": timings})
 
     def plan_blocking(
-        self, body: bytes, request_id: str, admitted_at: float, gone: threading.Event
+        self,
+        body: bytes,
+        request_id: str,
+        admitted_at: float,
+        gone: threading.Event,
+        binary_header_length: str | None = None,
+        binary: bool = False,
     ) -> bytes:
         """The work of one ``/plan`` request, on an admission worker thread: parse, validate,
-        decode, plan, serialise. Dropped (``ClientGone``) if its client has left meanwhile."""
+        decode, plan, serialise. Dropped (``ClientGone``) if its client has left meanwhile.
+        ``binary``: the body is the binary encoding, its JSON header
+        ``binary_header_length`` bytes long (the request's header, unchecked yet)."""
         if gone.is_set():
             raise ClientGone("queued")
-        request = parse_plan_request(body)
+        if binary:
+            request = parse_binary_plan_request(body, binary_header_length)
+        else:
+            request = parse_plan_request(body)
         item = self.planner.prepare(request, request_id, admitted_at)
         if gone.is_set():
             raise ClientGone("prepared")
@@ -326,11 +347,13 @@ def create_app(
         if not state.ready.is_set():
             return not_ready(request)
         content_type = request.headers.get("content-type")
-        if not is_json_media_type(content_type):
+        binary = is_binary_media_type(content_type)
+        if not binary and not is_json_media_type(content_type):
             raise ApiError(
                 415,
                 "unsupported_media_type",
-                f"body: Content-Type {content_type!r}; send application/json",
+                f"body: Content-Type {content_type!r}; send application/json, or "
+                f"{BINARY_MEDIA_TYPE} with the {HEADER_LENGTH} header (binary body)",
             )
         request_id = request_id_of(request.scope) or ""
         admitted_at = time.perf_counter()
@@ -347,7 +370,15 @@ def create_app(
                 return Response(status_code=CLIENT_CLOSED_STATUS)
             watch = DisconnectWatch(request.receive)
             try:
-                future = slot.start(state.plan_blocking, body, request_id, admitted_at, watch.gone)
+                future = slot.start(
+                    state.plan_blocking,
+                    body,
+                    request_id,
+                    admitted_at,
+                    watch.gone,
+                    request.headers.get(HEADER_LENGTH),
+                    binary,
+                )
                 content = await asyncio.wrap_future(future)
             except ApiError:
                 raise

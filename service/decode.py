@@ -1,4 +1,5 @@
-"""Payload decoding: base64 JPEG/PNG cameras and base64 little-endian float32 LiDAR.
+"""Payload decoding: JPEG/PNG cameras and little-endian float32 LiDAR, each given as base64
+text (a JSON body) or as raw bytes (a binary body, :mod:`artemis.service.parsing`).
 
 Every failure is an ``ApiError`` (422) whose message starts with the offending field, so a
 client sees exactly what to fix. Decoding is bounded: image dimensions are checked from the
@@ -47,9 +48,15 @@ def decode_base64(text: str, field: str) -> bytes:
         raise invalid("invalid_base64", field, f"is not valid base64 ({exc})") from None
 
 
-def open_image(text: str, field: str, max_pixels: int) -> Image.Image:
-    """A base64 JPEG or PNG opened and checked from its header: pixels not decoded yet."""
-    data = decode_base64(text, field)
+def payload_bytes(value: str | bytes, field: str) -> bytes:
+    """Raw bytes as they are; text as strict base64."""
+    return value if isinstance(value, bytes) else decode_base64(value, field)
+
+
+def open_image(value: str | bytes, field: str, max_pixels: int) -> Image.Image:
+    """A JPEG or PNG (base64 text or bytes) opened and checked from its header: pixels not
+    decoded yet."""
+    data = payload_bytes(value, field)
     check_image_header(data, field, max_pixels)
     try:
         with warnings.catch_warnings():
@@ -91,14 +98,15 @@ def load_image(
 
 
 def decode_image(
-    text: str, field: str, max_pixels: int, camera: CameraConfig | None = None
+    value: str | bytes, field: str, max_pixels: int, camera: CameraConfig | None = None
 ) -> np.ndarray:
-    """A base64 JPEG or PNG → RGB uint8 array [H, W, 3] (see :func:`load_image`)."""
-    return load_image(open_image(text, field, max_pixels), field, camera)
+    """A JPEG or PNG (base64 text or bytes) → RGB uint8 array [H, W, 3] (see
+    :func:`load_image`)."""
+    return load_image(open_image(value, field, max_pixels), field, camera)
 
 
 def decode_cameras(
-    cameras: Mapping[str, str],
+    cameras: Mapping[str, str | bytes],
     expected: Sequence[str],
     max_pixels: int,
     camera: CameraConfig | None = None,
@@ -129,14 +137,17 @@ def decode_cameras(
     return {name: f.result() for name, f in zip(expected, futures, strict=True)}
 
 
-def decode_lidar(text: str, num_fields: int, max_points: int) -> np.ndarray:
-    """Base64 little-endian float32 row-major N×C → float32 array [N, C], all finite."""
-    field = "lidar.points"
+def decode_lidar(
+    value: str | bytes, num_fields: int, max_points: int, field: str = "lidar.points"
+) -> np.ndarray:
+    """Little-endian float32 row-major N×C (base64 text or bytes) → float32 array [N, C], all
+    finite."""
     row_bytes = num_fields * FLOAT_BYTES
-    max_encoded = 4 * -(-(max_points * row_bytes) // 3)
-    if len(text) > max_encoded:
+    limit = max_points * row_bytes
+    size_limit = limit if isinstance(value, bytes) else 4 * -(-limit // 3)
+    if len(value) > size_limit:
         raise invalid("too_many_points", field, f"holds more than the limit of {max_points} points")
-    data = decode_base64(text, field)
+    data = payload_bytes(value, field)
     if len(data) % row_bytes:
         raise invalid(
             "invalid_lidar",

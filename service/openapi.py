@@ -21,7 +21,8 @@ from fastapi.openapi.utils import get_openapi
 from PIL import Image
 from pydantic.json_schema import models_json_schema
 
-from artemis.service.schemas import PlanRequest
+from artemis.service.parsing import BINARY_MEDIA_TYPE, HEADER_LENGTH
+from artemis.service.schemas import PlanBinaryHeader, PlanRequest
 
 REF_TEMPLATE = "#/components/schemas/{model}"
 BEARER = "bearer"
@@ -50,17 +51,28 @@ def example_request(cameras: Sequence[str]) -> dict[str, Any]:
 
 def request_schemas(cameras: Sequence[str], max_samples: int) -> dict[str, Any]:
     """The request models' component schemas, with the bundle's cameras and the limits."""
-    _, top = models_json_schema([(PlanRequest, "validation")], ref_template=REF_TEMPLATE)
+    models = [(PlanRequest, "validation"), (PlanBinaryHeader, "validation")]
+    _, top = models_json_schema(models, ref_template=REF_TEMPLATE)
     schemas = top["$defs"]
-    cameras_schema = schemas["PlanRequest"]["properties"]["cameras"]
-    image = cameras_schema.pop("additionalProperties")
-    cameras_schema.update(
-        properties={name: image for name in cameras},
-        required=list(cameras),
-        additionalProperties=False,
-    )
+    for model in ("PlanRequest", "PlanBinaryHeader"):
+        cameras_schema = schemas[model]["properties"]["cameras"]
+        part = cameras_schema.pop("additionalProperties")
+        cameras_schema.update(
+            properties={name: part for name in cameras},
+            required=list(cameras),
+            additionalProperties=False,
+        )
     schemas["OptionsIn"]["properties"]["samples"]["maximum"] = max_samples
     return schemas
+
+
+BINARY_BODY_DESCRIPTION = (
+    "JSON (`PlanRequest`), or the binary body: `PlanBinaryHeader` as JSON, "
+    f"`{HEADER_LENGTH}` bytes long (that request header is required), followed by the raw "
+    "parts it announces without padding: each camera's JPEG/PNG file in the header's camera "
+    "order, then the LiDAR points (little-endian float32, N×num_fields). No base64: the "
+    "smaller and faster form for large payloads."
+)
 
 
 def build_openapi(
@@ -75,15 +87,27 @@ def build_openapi(
     )
     components = doc.setdefault("components", {})
     components.setdefault("schemas", {}).update(request_schemas(cameras, max_samples))
-    doc["paths"]["/plan"]["post"]["requestBody"] = {
+    plan = doc["paths"]["/plan"]["post"]
+    plan["requestBody"] = {
         "required": True,
+        "description": BINARY_BODY_DESCRIPTION,
         "content": {
             "application/json": {
                 "schema": {"$ref": REF_TEMPLATE.format(model="PlanRequest")},
                 "example": example_request(cameras),
-            }
+            },
+            BINARY_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}},
         },
     }
+    plan.setdefault("parameters", []).append(
+        {
+            "name": HEADER_LENGTH,
+            "in": "header",
+            "required": False,
+            "description": f"the JSON header's size in bytes; required with {BINARY_MEDIA_TYPE}",
+            "schema": {"type": "integer", "minimum": 1},
+        }
+    )
     if protected:
         components["securitySchemes"] = {BEARER: {"type": "http", "scheme": "bearer"}}
         for path in protected:

@@ -1,4 +1,11 @@
-"""A ``/plan`` body (bytes) → a validated ``PlanRequest``, with bounded error messages.
+"""A ``/plan`` body (bytes) → a validated request, with bounded error messages.
+
+Two encodings: a JSON body (``application/json``: base64 cameras and LiDAR) becomes a
+``PlanRequest``; a binary body (``application/octet-stream`` with the
+``Inference-Header-Content-Length`` header: a JSON header, then the raw camera files and
+points, :class:`~artemis.service.schemas.PlanBinaryHeader`) becomes a
+:class:`BinaryPlanRequest` whose parts are bytes. The binary form skips base64 on both sides
+and the JSON encoding of megabytes of text: it is what a latency-bound client sends.
 
 It runs on an admission worker thread, never on the event loop. JSON is parsed with the
 standard library (duplicate keys are refused: which value would win is not defined), then
@@ -10,23 +17,53 @@ from __future__ import annotations
 import json
 from collections import Counter
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from artemis.service.errors import ApiError, name_list
-from artemis.service.schemas import PlanRequest
+from artemis.service.schemas import EgoIn, OptionsIn, PlanBinaryHeader, PlanRequest
 from artemis.service.settings import MAX_ERROR_ITEMS, MAX_ERROR_NAME_CHARS
 
 JSON_MEDIA_SUFFIX = "+json"
+BINARY_MEDIA_TYPE = "application/octet-stream"
+HEADER_LENGTH = "Inference-Header-Content-Length"
+MAX_LENGTH_DIGITS = 20  # a byte count, not a number to parse at any length
+
+
+@dataclass(frozen=True)
+class RawLidar:
+    points: bytes
+    num_fields: int
+
+
+@dataclass(frozen=True)
+class BinaryPlanRequest:
+    """A validated binary ``/plan`` body: the header's fields with each part's raw bytes."""
+
+    ego: EgoIn
+    cameras: dict[str, bytes]
+    lidar: RawLidar
+    options: OptionsIn
+
+
+def media_type(content_type: str | None) -> str:
+    """The media type of a Content-Type header, lower case, without parameters."""
+    return (content_type or "").split(";", 1)[0].strip().lower()
 
 
 def is_json_media_type(content_type: str | None) -> bool:
     """Missing, ``application/json`` or ``*/*+json`` (parameters such as charset ignored)."""
     if not content_type:
         return True
-    media = content_type.split(";", 1)[0].strip().lower()
+    media = media_type(content_type)
     return media == "application/json" or media.endswith(JSON_MEDIA_SUFFIX)
+
+
+def is_binary_media_type(content_type: str | None) -> bool:
+    """``application/octet-stream``: the binary body (see the module docstring)."""
+    return media_type(content_type) == BINARY_MEDIA_TYPE
 
 
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
@@ -65,11 +102,61 @@ def validation_message(errors: Sequence[dict[str, Any]]) -> str:
     return message
 
 
-def parse_plan_request(body: bytes) -> PlanRequest:
-    """Parse and validate; raises 400/422 ``ApiError`` whose message names the field."""
-    data = parse_json(body)
+def _validated(model: type[BaseModel], data: Any) -> Any:
     try:
-        return PlanRequest.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors(include_url=False, include_input=False, include_context=False)
         raise ApiError(422, "validation_error", validation_message(errors)) from None
+
+
+def parse_plan_request(body: bytes) -> PlanRequest:
+    """Parse and validate; raises 400/422 ``ApiError`` whose message names the field."""
+    return _validated(PlanRequest, parse_json(body))
+
+
+def _invalid_binary(message: str) -> ApiError:
+    return ApiError(400, "invalid_binary_body", f"body: {message}")
+
+
+def header_length(value: str | None, body_size: int) -> int:
+    """The ``Inference-Header-Content-Length`` value: the JSON header's size in bytes."""
+    if value is None:
+        raise _invalid_binary(
+            f"an {BINARY_MEDIA_TYPE} body needs the {HEADER_LENGTH} header (the size of its "
+            "JSON header in bytes)"
+        )
+    text = value.strip()
+    if not text.isdigit() or len(text) > MAX_LENGTH_DIGITS:
+        raise _invalid_binary(f"{HEADER_LENGTH} must be a byte count, got {value[:40]!r}")
+    length = int(text)
+    if not 0 < length <= body_size:
+        raise _invalid_binary(
+            f"{HEADER_LENGTH} is {length}, outside 1..{body_size} (the body's size)"
+        )
+    return length
+
+
+def parse_binary_plan_request(body: bytes, length_header: str | None) -> BinaryPlanRequest:
+    """Parse and validate a binary body (see the module docstring); 400 for a body that is
+    not framed as its header says, 422 for a header that breaks the schema."""
+    length = header_length(length_header, len(body))
+    header: PlanBinaryHeader = _validated(PlanBinaryHeader, parse_json(body[:length]))
+    sizes = [(f"cameras.{name}", part.binary_data_size) for name, part in header.cameras.items()]
+    sizes.append(("lidar", header.lidar.binary_data_size))
+    announced, present = sum(size for _, size in sizes), len(body) - length
+    if announced != present:
+        raise _invalid_binary(
+            f"the binary section holds {present} bytes, but the header's binary_data_size "
+            f"values add up to {announced}"
+        )
+    parts, offset = {}, length
+    for field, size in sizes:
+        parts[field] = body[offset : offset + size]
+        offset += size
+    return BinaryPlanRequest(
+        ego=header.ego,
+        cameras={name: parts[f"cameras.{name}"] for name in header.cameras},
+        lidar=RawLidar(points=parts["lidar"], num_fields=header.lidar.num_fields),
+        options=header.options,
+    )

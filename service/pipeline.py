@@ -19,6 +19,7 @@ from artemis.service.decode import decode_cameras, decode_lidar, invalid
 from artemis.service.diagnostics import RoutingDiagnostics
 from artemis.service.features import build_features
 from artemis.service.metrics import ServiceMetrics
+from artemis.service.parsing import BinaryPlanRequest
 from artemis.service.perception import perception_out
 from artemis.service.prepared import Prepared
 from artemis.service.schemas import (
@@ -99,9 +100,13 @@ class Planner:
         self.decode_pool.shutdown(wait=True)
 
     def prepare(
-        self, request: PlanRequest, request_id: str, admitted_at: float | None = None
+        self,
+        request: PlanRequest | BinaryPlanRequest,
+        request_id: str,
+        admitted_at: float | None = None,
     ) -> Prepared:
-        """Decode the payload and build features (raises 422 ``ApiError`` naming the field).
+        """Decode the payload (base64 fields of a JSON body, or the raw parts of a binary
+        one) and build features (raises 422 ``ApiError`` naming the field).
 
         ``admitted_at`` (``time.perf_counter``) is when the request entered the admission
         queue; the waiting time until here counts as ``queue`` in the timings.
@@ -119,7 +124,10 @@ class Planner:
         images = decode_cameras(
             request.cameras, camera.cameras, self.max_image_pixels, camera, self.decode_pool
         )
-        points = decode_lidar(request.lidar.points, request.lidar.num_fields, self.max_points)
+        lidar_field = "lidar" if isinstance(request, BinaryPlanRequest) else "lidar.points"
+        points = decode_lidar(
+            request.lidar.points, request.lidar.num_fields, self.max_points, lidar_field
+        )
         decoded = time.perf_counter()
         ego = request.ego
         camera, lidar, status = build_features(
@@ -184,7 +192,10 @@ class Planner:
         return responses
 
     def plan(
-        self, request: PlanRequest, request_id: str, admitted_at: float | None = None
+        self,
+        request: PlanRequest | BinaryPlanRequest,
+        request_id: str,
+        admitted_at: float | None = None,
     ) -> PlanResponse:
         """Prepare and run one request on its own."""
         return self.run([self.prepare(request, request_id, admitted_at)])[0]

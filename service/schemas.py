@@ -102,6 +102,41 @@ class PlanRequest(_Strict):
     options: OptionsIn = Field(default_factory=OptionsIn)
 
 
+class BinaryPart(_Strict):
+    """A part of a binary ``/plan`` body: its length in the binary section."""
+
+    binary_data_size: int = Field(ge=1, description="bytes of this part in the binary section")
+
+
+class LidarBinaryIn(_Strict):
+    """The LiDAR of a binary ``/plan`` body: N×num_fields little-endian float32, raw."""
+
+    num_fields: int = Field(
+        ge=MIN_LIDAR_FIELDS,
+        le=MAX_LIDAR_FIELDS,
+        description="values per point (x y z first); an integer literal (6, not 6.0)",
+    )
+    binary_data_size: int = Field(
+        ge=1, description="bytes of the points in the binary section (N×num_fields×4)"
+    )
+
+
+class PlanBinaryHeader(_Strict):
+    """The JSON header of a binary ``/plan`` body (``application/octet-stream``).
+
+    The body is this header (``Inference-Header-Content-Length`` bytes of JSON) followed by
+    the raw parts it announces, without padding: each camera's JPEG/PNG file in the order of
+    ``cameras``, then the LiDAR points; the ``binary_data_size`` values add up to the rest of
+    the body (the OIP/Triton binary tensor extension's framing)."""
+
+    ego: EgoIn
+    cameras: dict[str, BinaryPart] = Field(
+        description="camera name → its part (a JPEG/PNG file); exactly the bundle's cameras"
+    )
+    lidar: LidarBinaryIn
+    options: OptionsIn = Field(default_factory=OptionsIn)
+
+
 class Pose(BaseModel):
     t: float
     x: float

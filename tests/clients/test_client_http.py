@@ -67,6 +67,32 @@ def test_sync_plan_from_scene_token_matches_offline_pipeline(
     assert plan.request_id
 
 
+@pytest.mark.parametrize("asynchronous", [False, True])
+def test_binary_and_json_bodies_plan_alike(
+    server: ServerProcess, scene_dir: Path, asynchronous: bool
+) -> None:
+    """The SDK sends the binary body by default; ``binary=False`` sends JSON: same plan."""
+    request = builder_from_files(scene_dir).options(proposals=True).build()
+
+    async def both_async() -> list:
+        plans = []
+        for binary in (True, False):
+            async with AsyncArtemisClient(server.url, binary=binary) as client:
+                plans.append(await client.plan(request))
+        return plans
+
+    if asynchronous:
+        binary_plan, json_plan = asyncio.run(both_async())
+    else:
+        with ArtemisClient(server.url) as client, ArtemisClient(server.url, binary=False) as other:
+            binary_plan, json_plan = client.plan(request), other.plan(request)
+    np.testing.assert_array_equal(binary_plan.trajectory_array(), json_plan.trajectory_array())
+    assert binary_plan.routing == json_plan.routing
+    assert [p.trajectory for p in binary_plan.proposals] == [
+        p.trajectory for p in json_plan.proposals
+    ]
+
+
 def test_builders_from_files_arrays_and_pil_agree(server: ServerProcess, scene_dir: Path) -> None:
     images = {n: Image.open(scene_dir / f"{n.upper()}.jpg").convert("RGB") for n in CAMERAS}
     ego = json.loads((scene_dir / "ego.json").read_text())

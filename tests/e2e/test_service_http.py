@@ -13,7 +13,14 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from service_bundle import BundleFiles, load_torch_model, offline_plan, plan_body, poses
+from service_bundle import (
+    BundleFiles,
+    binary_body,
+    load_torch_model,
+    offline_plan,
+    plan_body,
+    poses,
+)
 from service_server import ServerProcess, serve_until_done
 
 KEY = "e2e-secret-key"
@@ -81,6 +88,28 @@ def test_trajectory_equals_offline_runtime_and_torch(
     np.testing.assert_allclose(weights, out["router_weights"][0].numpy(), atol=TORCH_ATOL)
     torch_topk = [sorted(s) for s in out["topk_indices"][0].tolist()]
     assert [sorted(s["top_k"]) for s in plan["routing"]] == torch_topk
+
+
+def test_binary_body_over_http_is_the_json_plan_and_smaller(
+    server: ServerProcess, scene_dir: Path
+) -> None:
+    body = plan_body(scene_dir, proposals=True)
+    raw, headers = binary_body(body)
+    as_json = post(server, body)
+    as_binary = httpx.post(
+        server.url + "/plan", content=raw, headers={**AUTH, **headers}, timeout=60.0
+    )
+    assert as_json.status_code == as_binary.status_code == 200, as_binary.text
+    np.testing.assert_array_equal(
+        poses(as_binary.json()["trajectory"]), poses(as_json.json()["trajectory"])
+    )
+    assert as_binary.json()["routing"] == as_json.json()["routing"]
+    assert len(raw) < 0.8 * len(json.dumps(body))
+    framing = httpx.post(
+        server.url + "/plan", content=raw[:-4], headers={**AUTH, **headers}, timeout=60.0
+    )
+    assert framing.status_code == 400
+    assert framing.json()["error"]["code"] == "invalid_binary_body"
 
 
 def test_shapes_samples_and_experts(server: ServerProcess, scene_dir: Path) -> None:

@@ -9,6 +9,7 @@ from typing import Any
 import httpx
 
 from artemis_client._core import ClientSettings, RetryPolicy, check_response, transport_error
+from artemis_client.binary import binary_plan_body
 from artemis_client.builders import PlanRequestBuilder
 from artemis_client.errors import ArtemisError, TimeoutError
 from artemis_client.models import ExpertsResponse, HealthResponse, PlanRequest, PlanResponse
@@ -16,12 +17,17 @@ from artemis_client.models import ExpertsResponse, HealthResponse, PlanRequest, 
 PlanInput = PlanRequest | PlanRequestBuilder | dict[str, Any]
 
 
-def _plan_body(request: PlanInput) -> dict[str, Any]:
+def _plan_body(request: PlanInput, binary: bool) -> dict[str, Any]:
+    """httpx arguments of ``POST /plan``: the binary body for a built request where
+    ``binary``, JSON otherwise (a plain dict is always sent as the JSON it is)."""
     if isinstance(request, PlanRequestBuilder):
         request = request.build()
     if isinstance(request, PlanRequest):
-        return request.model_dump(mode="json")
-    return dict(request)
+        if binary:
+            body, headers = binary_plan_body(request)
+            return {"content": body, "headers": headers}
+        return {"json": request.model_dump(mode="json")}
+    return {"json": dict(request)}
 
 
 class _Base:
@@ -33,7 +39,10 @@ class _Base:
         connect_timeout_s: float = 5.0,
         timeout_s: float = 60.0,
         retry: RetryPolicy | None = None,
+        binary: bool = True,
     ) -> None:
+        """``binary``: send ``plan`` requests as the binary body (raw camera files and
+        points after a JSON header) instead of JSON with base64 (see ``binary.py``)."""
         self.settings = ClientSettings(
             base_url=base_url.rstrip("/"),
             api_key=api_key,
@@ -41,6 +50,7 @@ class _Base:
             timeout_s=timeout_s,
             retry=retry or RetryPolicy(),
         )
+        self.binary = binary
 
 
 class ArtemisClient(_Base):
@@ -75,7 +85,8 @@ class ArtemisClient(_Base):
             attempt += 1
 
     def plan(self, request: PlanInput) -> PlanResponse:
-        return PlanResponse.model_validate(self._request("POST", "/plan", json=_plan_body(request)))
+        body = self._request("POST", "/plan", **_plan_body(request, self.binary))
+        return PlanResponse.model_validate(body)
 
     def experts(self) -> ExpertsResponse:
         return ExpertsResponse.model_validate(self._request("GET", "/experts"))
@@ -135,7 +146,7 @@ class AsyncArtemisClient(_Base):
             attempt += 1
 
     async def plan(self, request: PlanInput) -> PlanResponse:
-        body = await self._request("POST", "/plan", json=_plan_body(request))
+        body = await self._request("POST", "/plan", **_plan_body(request, self.binary))
         return PlanResponse.model_validate(body)
 
     async def experts(self) -> ExpertsResponse:
