@@ -26,9 +26,9 @@ context rows) and passes ``onnx.checker`` with ``full_check=True``.
 **Opsets.** A graph whose group runs on onnxruntime's CPU provider (by the bundle's execution
 plan) is exported at ``attention_opset`` (23): the exporter turns every
 ``scaled_dot_product_attention`` into ONNX's fused ``Attention`` operator, one kernel in place
-of the Reshape/Transpose/MatMul/Softmax chain (an expert graph drops from 481 to 3xx nodes
-after onnxruntime's optimisation, ``bench/bench_decoder_graph.py``). OpenVINO's ONNX frontend
-has no ``Attention``, so a group planned on OpenVINO keeps ``opset`` (18).
+of the Reshape/Transpose/MatMul/Softmax chain (an int8 expert graph of the paper config drops
+from 481 to 265 nodes after onnxruntime's optimisation). OpenVINO's ONNX frontend has no
+``Attention``, so a group planned on OpenVINO keeps ``opset`` (18).
 """
 
 from __future__ import annotations

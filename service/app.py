@@ -132,6 +132,7 @@ class ServiceState:
             inter_op_threads=1,
             provider=s.provider,
             precision=s.precision,
+            expert_parallelism=s.expert_parallelism or 1,
         )
         self.manifest = self.runtime.manifest
         self.digest = self.runtime.digest
@@ -178,6 +179,7 @@ class ServiceState:
         try:
             start = time.perf_counter()
             self.tune_threads()
+            self.tune_expert_parallelism()
             for _ in range(self.settings.warmup_runs):
                 self.runtime.warmup()
             self.ready.set()
@@ -205,6 +207,18 @@ class ServiceState:
         for group, threads in self.runtime.group_threads.items():
             self.metrics.intra_op_threads.labels(group=group).set(threads or 0)
         log.info("threads tuned", extra={"threads": self.runtime.group_threads, "timings": timings})
+
+    def tune_expert_parallelism(self) -> None:
+        """Without a configured expert parallelism, on a multi-core machine that one run has
+        to itself, time the blocks of a step one at a time against all at once."""
+        self.threads["expert_parallelism"] = self.runtime.expert_parallelism
+        alone = self.threads["runs"] == 1 and self.threads["available_cpus"] > 1
+        if self.settings.expert_parallelism is not None or not alone:
+            return
+        timings = self.runtime.tune_expert_parallelism((1, self.runtime.blocks_per_step))
+        self.threads["expert_parallelism"] = self.runtime.expert_parallelism
+        self.threads["expert_parallelism_ms"] = {str(k): round(v, 2) for k, v in timings.items()}
+        log.info("expert parallelism tuned", extra={"timings": timings})
 
     def plan_blocking(
         self,

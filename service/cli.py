@@ -46,6 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, help="port (ARTEMIS_PORT, default 8000; 0 picks a free one)")
     p.add_argument("--threads", type=int, help="intra-op threads per run (ARTEMIS_THREADS)")
     p.add_argument("--workers", type=int, help="concurrent planning runs (ARTEMIS_WORKERS)")
+    p.add_argument(
+        "--expert-parallelism",
+        type=int,
+        help="experts of a decoder step run at once (ARTEMIS_EXPERT_PARALLELISM; default: "
+        "timed at warm-up)",
+    )
     p.add_argument("--queue-size", type=int, help="requests that may wait (ARTEMIS_QUEUE_SIZE)")
     p.add_argument("--max-body-bytes", type=int, help="request body limit (ARTEMIS_MAX_BODY_BYTES)")
     p.add_argument("--batch-max", type=int, help="micro-batch size, 1 = off (ARTEMIS_BATCH_MAX)")

@@ -48,6 +48,11 @@ class Runtime(Protocol):
 
     def tune_threads(self, candidates: Any) -> dict[str, dict[int, float]]: ...
 
+    expert_parallelism: int
+    blocks_per_step: int
+
+    def tune_expert_parallelism(self, candidates: Any) -> dict[int, float]: ...
+
     def plan(
         self,
         camera: np.ndarray,

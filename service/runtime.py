@@ -208,14 +208,8 @@ class PlannerRuntime:
         )
         self.inter_op_threads = inter_op_threads
         self.spinning = spinning
-        if expert_parallelism < 1:
-            raise ValueError(f"expert_parallelism must be >= 1, got {expert_parallelism}")
-        self.expert_parallelism = expert_parallelism
-        self.expert_pool = (
-            ThreadPoolExecutor(expert_parallelism, thread_name_prefix="artemis-expert")
-            if expert_parallelism > 1
-            else None
-        )
+        self.expert_pool: ThreadPoolExecutor | None = None
+        self.set_expert_parallelism(expert_parallelism)
         experts = self.manifest.experts
         self.num_experts = experts.num_private
         self.top_k = experts.top_k
@@ -316,6 +310,41 @@ class PlannerRuntime:
                 timings[group][threads] = best[group]
         self.load_sessions({g: min(t, key=t.get) for g, t in timings.items()})
         self.warmup()
+        return timings
+
+    @property
+    def blocks_per_step(self) -> int:
+        """Expert blocks of a routed step: its top-k private experts and the shared ones."""
+        return self.top_k + self.manifest.experts.num_shared
+
+    def set_expert_parallelism(self, parallelism: int) -> None:
+        """Run up to ``parallelism`` expert blocks of a step at once (1: one after another)."""
+        if parallelism < 1:
+            raise ValueError(f"expert_parallelism must be >= 1, got {parallelism}")
+        if self.expert_pool is not None:
+            self.expert_pool.shutdown(wait=True)
+        self.expert_parallelism = parallelism
+        self.expert_pool = (
+            ThreadPoolExecutor(parallelism, thread_name_prefix="artemis-expert")
+            if parallelism > 1
+            else None
+        )
+
+    def tune_expert_parallelism(
+        self, candidates: Sequence[int], plans: int = 3
+    ) -> dict[int, float]:
+        """Keep the candidate expert parallelism whose decoder stage of a routed plan is
+        fastest (best of ``plans``); returns candidate → best decoder time in ms. On a
+        quiet multi-core machine the blocks of a step gain from running at once (each graph
+        is too small to use a second core by itself); on a busy one they may not."""
+        timings: dict[int, float] = {}
+        for parallelism in dict.fromkeys(candidates):
+            self.set_expert_parallelism(parallelism)
+            self.warmup(proposals=False)
+            timings[parallelism] = min(
+                self.warmup(proposals=False).timings_ms["decoder"] for _ in range(plans)
+            )
+        self.set_expert_parallelism(min(timings, key=timings.get))
         return timings
 
     # ------------------------------------------------------------------ inputs

@@ -44,6 +44,9 @@ class ServiceSettings:
     and keep the faster. ``provider`` (auto / cpu / openvino) and ``precision`` (auto / fp32 /
     bf16) choose the execution provider of every graph; ``auto`` takes the bundle's execution
     plan where this machine can run it (``artemis.service.execution``).
+    ``expert_parallelism``: how many experts of a decoder step run at once (each on its own
+    thread); None lets warm-up time one at a time against all the blocks of a step at once
+    and keep the faster, when a single run has the machine (``workers`` 1, no batching).
     """
 
     bundle: Path | None = None
@@ -66,6 +69,7 @@ class ServiceSettings:
     log_level: str = "info"
     provider: str = "auto"
     precision: str = "auto"
+    expert_parallelism: int | None = None
 
     def __post_init__(self) -> None:
         checks = {
@@ -85,6 +89,7 @@ class ServiceSettings:
             "warmup_runs": self.warmup_runs >= 0,
             "provider": self.provider in PROVIDER_CHOICES,
             "precision": self.precision in PRECISION_CHOICES,
+            "expert_parallelism": self.expert_parallelism is None or self.expert_parallelism >= 1,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
@@ -122,6 +127,7 @@ ENV_NAMES: dict[str, str] = {
     "log_level": "ARTEMIS_LOG_LEVEL",
     "provider": "ARTEMIS_PROVIDER",
     "precision": "ARTEMIS_PRECISION",
+    "expert_parallelism": "ARTEMIS_EXPERT_PARALLELISM",
 }
 
 

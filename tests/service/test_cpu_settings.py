@@ -51,10 +51,17 @@ def test_env_then_flags(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
         settings_from_env({"ARTEMIS_PORT": "eighty"})
     with pytest.raises(ValueError, match="workers=0"):
         ServiceSettings(workers=0)
+    assert settings.expert_parallelism is None  # timed at warm-up
+    assert settings_from_env({"ARTEMIS_EXPERT_PARALLELISM": "3"}).expert_parallelism == 3
+    with pytest.raises(ValueError, match="expert_parallelism=0"):
+        ServiceSettings(expert_parallelism=0)
     monkeypatch.setenv("ARTEMIS_PORT", "9002")
     monkeypatch.setenv("ARTEMIS_WORKERS", "3")
-    cli = resolve_settings(["--port", "9003", "--bundle", str(tmp_path)])
+    cli = resolve_settings(
+        ["--port", "9003", "--bundle", str(tmp_path), "--expert-parallelism", "2"]
+    )
     assert cli.port == 9003 and cli.workers == 3 and cli.bundle_dir == tmp_path
+    assert cli.expert_parallelism == 2
 
 
 def test_default_bundle(tmp_path: Path) -> None:

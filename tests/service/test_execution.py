@@ -109,3 +109,24 @@ def test_thread_tuning_keeps_the_fastest_and_plans_the_same() -> None:
         assert runtime.group_threads[group] == min(by_count, key=by_count.get)
     assert runtime.serving_info()["intra_op_threads"] == runtime.group_threads
     np.testing.assert_allclose(runtime.plan(camera, lidar, status).trajectory, before, atol=1e-5)
+
+
+def test_expert_parallelism_tuning_keeps_the_fastest_and_plans_the_same() -> None:
+    runtime = PlannerRuntime(DEMO, intra_op_threads=1)
+    rng = np.random.default_rng(1)
+    camera = rng.random((1, *runtime.camera_shape), dtype=np.float32)
+    lidar = rng.random((1, *runtime.lidar_shape), dtype=np.float32)
+    status = np.zeros((1, 8), dtype=np.float32)
+    status[0, 0] = 1.0
+    before = runtime.plan(camera, lidar, status, proposals=True)
+    assert runtime.blocks_per_step == runtime.top_k + runtime.manifest.experts.num_shared
+    timings = runtime.tune_expert_parallelism((1, runtime.blocks_per_step), plans=2)
+    assert set(timings) == {1, runtime.blocks_per_step} and all(t > 0 for t in timings.values())
+    assert runtime.expert_parallelism == min(timings, key=timings.get)
+    assert runtime.serving_info()["expert_parallelism"] == runtime.expert_parallelism
+    runtime.set_expert_parallelism(runtime.blocks_per_step)
+    after = runtime.plan(camera, lidar, status, proposals=True)
+    np.testing.assert_array_equal(after.trajectory, before.trajectory)
+    np.testing.assert_array_equal(after.proposals, before.proposals)
+    with pytest.raises(ValueError, match="expert_parallelism must be >= 1"):
+        runtime.set_expert_parallelism(0)
