@@ -5,7 +5,11 @@ rendered at 1920×1080 (NAVSIM's native size) as JPEG quality 90 (``--image-size
 it), and ``--points`` (default 100k) LiDAR points × 6 fields (the scene's sweep, tiled with
 jitter). Each ``--server NAME,PYTHON,BUNDLE[,VAR=VALUE...]`` is a real ``artemis serve``
 process started with that interpreter (so a baseline checkout's venv can serve its own
-bundle) on 127.0.0.1. For each server, one closed-loop client sends ``--requests``
+bundle) on 127.0.0.1; the pair ``BODY=binary`` (not passed to the server) makes its clients
+send the binary body (a JSON header, then the raw JPEG files and points) instead of JSON with
+base64. Either body is built per request from the raw JPEG bytes and float32 points, as a
+client that has fresh sensor data each frame must, and that time counts in the latency.
+For each server, one closed-loop client sends ``--requests``
 sequential /plan requests with proposals off, then on; then ``--clients`` concurrent clients
 (default 2 and 4) measure throughput with proposals off. Servers run one after another, and
 the whole sweep repeats ``--passes`` times, interleaved, so they share the machine's load.
@@ -22,6 +26,7 @@ from __future__ import annotations
 import argparse
 import base64
 import io
+import json
 import statistics
 import tempfile
 import threading
@@ -41,21 +46,59 @@ CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
 STAGES = ("decode", "features", "perception", "bev_kv", "decoder", "refinement", "runtime")
 
 
+BODIES = ("json", "binary")
+
+
 @dataclass
 class Server:
     name: str
     python: str
     bundle: str
     env: dict[str, str] = field(default_factory=dict)
+    body: str = "json"
 
     @classmethod
     def parse(cls, text: str) -> Server:
         name, python, bundle, *pairs = text.split(",")
         env = dict(pair.split("=", 1) for pair in pairs)
-        return cls(name, python, bundle, env)
+        body = env.pop("BODY", "json")
+        if body not in BODIES:
+            raise argparse.ArgumentTypeError(f"BODY={body!r}: expected one of {BODIES}")
+        return cls(name, python, bundle, env, body)
 
 
-def scene_payload(width: int, height: int, points: int, seed: int = 4) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Payload:
+    """One frame's raw sensor data: JPEG files by camera, float32 points [N, 6]."""
+
+    ego: dict[str, Any]
+    cameras: dict[str, bytes]
+    points: np.ndarray
+
+    def request(self, body: str, proposals: bool) -> dict[str, Any]:
+        """httpx arguments of one ``POST /plan`` with a freshly encoded ``body``."""
+        options = {"proposals": proposals}
+        if body == "binary":
+            points = self.points.astype("<f4").tobytes()
+            header = {
+                "ego": self.ego,
+                "cameras": {n: {"binary_data_size": len(d)} for n, d in self.cameras.items()},
+                "lidar": {"num_fields": self.points.shape[1], "binary_data_size": len(points)},
+                "options": options,
+            }
+            head = json.dumps(header).encode()
+            headers = {
+                "Content-Type": "application/octet-stream",
+                "Inference-Header-Content-Length": str(len(head)),
+            }
+            return {"content": b"".join([head, *self.cameras.values(), points]), "headers": headers}
+        cameras = {n: base64.b64encode(d).decode() for n, d in self.cameras.items()}
+        points = base64.b64encode(self.points.astype("<f4").tobytes()).decode()
+        lidar = {"points": points, "num_fields": self.points.shape[1]}
+        return {"json": {"ego": self.ego, "cameras": cameras, "lidar": lidar, "options": options}}
+
+
+def scene_payload(width: int, height: int, points: int, seed: int = 4) -> Payload:
     """Cameras and LiDAR of one synthetic frame at ``width``×``height`` (JPEG q90)."""
     from artemis.world.navsim.scene import SceneFilter, SceneLoader
     from artemis.world.synthetic.config import WorldConfig
@@ -76,20 +119,13 @@ def scene_payload(width: int, height: int, points: int, seed: int = 4) -> dict[s
         for name in CAMERAS:
             buffer = io.BytesIO()
             Image.fromarray(scene.camera_image(i, name)).save(buffer, "JPEG", quality=90)
-            cameras[name] = base64.b64encode(buffer.getvalue()).decode()
+            cameras[name] = buffer.getvalue()
         cloud = np.asarray(scene.lidar_points(i), dtype=np.float32).T
     rng = np.random.default_rng(seed)
     tiled = cloud[rng.integers(0, cloud.shape[0], points)]
     tiled[:, :3] += rng.normal(0.0, 0.05, (points, 3)).astype(np.float32)
-    return {
-        "ego": {"velocity": [8.0, 0.0], "acceleration": [0.2, 0.0], "driving_command": "left"},
-        "cameras": cameras,
-        "lidar": {
-            "points": base64.b64encode(tiled.astype("<f4").tobytes()).decode(),
-            "num_fields": int(tiled.shape[1]),
-        },
-        "options": {"proposals": False},
-    }
+    ego = {"velocity": [8.0, 0.0], "acceleration": [0.2, 0.0], "driving_command": "left"}
+    return Payload(ego, cameras, tiled)
 
 
 def serve_command(server: Server) -> list[str]:
@@ -105,27 +141,33 @@ def serve_command(server: Server) -> list[str]:
     ]
 
 
-def sequential(url: str, body: dict[str, Any], requests: int) -> dict[str, Any]:
+def sequential(
+    url: str, payload: Payload, body: str, proposals: bool, requests: int
+) -> dict[str, Any]:
     latencies, stages = [], []
     with httpx.Client(timeout=300) as client:
-        client.post(url + "/plan", json=body).raise_for_status()  # first request off the record
+        # the first request off the record
+        client.post(url + "/plan", **payload.request(body, proposals)).raise_for_status()
         for _ in range(requests):
             start = time.perf_counter()
-            response = client.post(url + "/plan", json=body)
+            response = client.post(url + "/plan", **payload.request(body, proposals))
             latencies.append((time.perf_counter() - start) * 1e3)
             response.raise_for_status()
             stages.append(response.json()["timing_ms"])
     return {"latencies_ms": latencies, "timing_ms": stages}
 
 
-def concurrent(url: str, body: dict[str, Any], clients: int, requests: int) -> dict[str, Any]:
+def concurrent(
+    url: str, payload: Payload, body: str, clients: int, requests: int
+) -> dict[str, Any]:
     statuses: dict[str, int] = {}
     lock = threading.Lock()
 
     def client() -> None:
         with httpx.Client(timeout=300) as session:
             for _ in range(requests):
-                code = str(session.post(url + "/plan", json=body).status_code)
+                response = session.post(url + "/plan", **payload.request(body, False))
+                code = str(response.status_code)
                 with lock:
                     statuses[code] = statuses.get(code, 0) + 1
 
@@ -166,8 +208,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     width, height = (int(v) for v in args.image_size.split("x"))
-    body = scene_payload(width, height, args.points)
-    with_proposals = {**body, "options": {"proposals": True}}
+    payload = scene_payload(width, height, args.points)
     machine_start = machine()
     raw: dict[str, dict[str, Any]] = {
         s.name: {"off": [], "on": [], "concurrency": [], "ready_s": [], "model": None}
@@ -180,11 +221,11 @@ def main() -> None:
                 url, entry = started["url"], raw[server.name]
                 entry["ready_s"].append(started["ready_s"])
                 entry["model"] = httpx.get(url + "/model", timeout=30).json().get("serving")
-                entry["off"].append(sequential(url, body, args.requests))
-                entry["on"].append(sequential(url, with_proposals, args.requests))
+                entry["off"].append(sequential(url, payload, server.body, False, args.requests))
+                entry["on"].append(sequential(url, payload, server.body, True, args.requests))
                 for clients in args.clients:
                     entry["concurrency"].append(
-                        concurrent(url, body, clients, args.concurrent_requests)
+                        concurrent(url, payload, server.body, clients, args.concurrent_requests)
                     )
     servers = {}
     for server in args.server:
@@ -203,6 +244,7 @@ def main() -> None:
             "python": server.python,
             "bundle": server.bundle,
             "env": server.env,
+            "body": server.body,
             "serving": entry["model"],
             "ready_s": entry["ready_s"],
             "proposals_off": summarise(entry["off"]),
