@@ -29,6 +29,39 @@ def command_one_hot(command: str) -> np.ndarray:
     return one_hot
 
 
+def status_features(
+    velocity: Sequence[float], acceleration: Sequence[float], command: str
+) -> np.ndarray:
+    """Ego status [8] float32 (:func:`artemis.core.features.ego_status`)."""
+    # The schema bounds the ego state; this catches what float32 cannot hold all the same
+    # (a value beyond ±3.4e38 becomes inf), so it is a 422, never a 500.
+    with np.errstate(over="ignore"):
+        velocity32 = np.asarray(velocity, dtype=np.float64).astype(np.float32)
+        acceleration32 = np.asarray(acceleration, dtype=np.float64).astype(np.float32)
+    try:
+        return features.ego_status(velocity32, acceleration32, command_one_hot(command))
+    except ValueError as exc:
+        raise ApiError(422, "validation_error", f"ego: {exc} (after the float32 cast)") from None
+
+
+def camera_features(images: Mapping[str, np.ndarray], config: FeatureConfig) -> np.ndarray:
+    """The stitched camera input [3, H, W] float32."""
+    try:
+        return features.stitch_cameras(dict(images), config.camera)
+    except ValueError as exc:
+        raise ApiError(422, "invalid_image", f"cameras: {exc}") from None
+
+
+def lidar_features(
+    points: np.ndarray, config: FeatureConfig, field: str = "lidar.points"
+) -> np.ndarray:
+    """The LiDAR BEV histogram [C, H, W] float32."""
+    try:
+        return features.lidar_bev(points, config.lidar)
+    except ValueError as exc:
+        raise ApiError(422, "invalid_lidar", f"{field}: {exc}") from None
+
+
 def build_features(
     images: Mapping[str, np.ndarray],
     points: np.ndarray,
@@ -38,21 +71,5 @@ def build_features(
     config: FeatureConfig,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """camera [3, H, W], LiDAR BEV [C, H, W] and ego status [8], all float32, unbatched."""
-    # The schema bounds the ego state; this catches what float32 cannot hold all the same
-    # (a value beyond ±3.4e38 becomes inf), so it is a 422, never a 500.
-    with np.errstate(over="ignore"):
-        velocity32 = np.asarray(velocity, dtype=np.float64).astype(np.float32)
-        acceleration32 = np.asarray(acceleration, dtype=np.float64).astype(np.float32)
-    try:
-        status = features.ego_status(velocity32, acceleration32, command_one_hot(command))
-    except ValueError as exc:
-        raise ApiError(422, "validation_error", f"ego: {exc} (after the float32 cast)") from None
-    try:
-        camera = features.stitch_cameras(dict(images), config.camera)
-    except ValueError as exc:
-        raise ApiError(422, "invalid_image", f"cameras: {exc}") from None
-    try:
-        lidar = features.lidar_bev(points, config.lidar)
-    except ValueError as exc:
-        raise ApiError(422, "invalid_lidar", f"lidar.points: {exc}") from None
-    return camera, lidar, status
+    status = status_features(velocity, acceleration, command)
+    return camera_features(images, config), lidar_features(points, config), status

@@ -66,12 +66,16 @@ def request_schemas(cameras: Sequence[str], max_samples: int) -> dict[str, Any]:
     return schemas
 
 
+# The binary body is described in words (and its header as a component schema) but not listed
+# as a second media type: JSON Schema cannot state its framing, so a schema-driven client or
+# fuzzer would take any bytes for a valid body.
 BINARY_BODY_DESCRIPTION = (
-    "JSON (`PlanRequest`), or the binary body: `PlanBinaryHeader` as JSON, "
-    f"`{HEADER_LENGTH}` bytes long (that request header is required), followed by the raw "
-    "parts it announces without padding: each camera's JPEG/PNG file in the header's camera "
-    "order, then the LiDAR points (little-endian float32, N×num_fields). No base64: the "
-    "smaller and faster form for large payloads."
+    "JSON (`PlanRequest`), or the binary body: `Content-Type: "
+    f"{BINARY_MEDIA_TYPE}` with the `{HEADER_LENGTH}` request header; the body is "
+    f"`PlanBinaryHeader` as JSON, `{HEADER_LENGTH}` bytes long, followed by the raw parts it "
+    "announces without padding: each camera's JPEG/PNG file in the header's camera order, "
+    "then the LiDAR points (little-endian float32, N×num_fields). No base64: the smaller and "
+    "faster form for large payloads."
 )
 
 
@@ -96,18 +100,8 @@ def build_openapi(
                 "schema": {"$ref": REF_TEMPLATE.format(model="PlanRequest")},
                 "example": example_request(cameras),
             },
-            BINARY_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}},
         },
     }
-    plan.setdefault("parameters", []).append(
-        {
-            "name": HEADER_LENGTH,
-            "in": "header",
-            "required": False,
-            "description": f"the JSON header's size in bytes; required with {BINARY_MEDIA_TYPE}",
-            "schema": {"type": "integer", "minimum": 1},
-        }
-    )
     if protected:
         components["securitySchemes"] = {BEARER: {"type": "http", "scheme": "bearer"}}
         for path in protected:

@@ -1,6 +1,7 @@
 """One planning request end to end: decode → features → ``runtime.plan`` → response.
 
-``Planner.prepare`` does the per-request CPU work (decoding, features); ``Planner.run`` stacks
+``Planner.prepare`` does the per-request CPU work (decoding, features: the LiDAR's beside the
+cameras', on the decode pool); ``Planner.run`` stacks
 prepared requests into one batch for a single runtime call (perception once, the batched
 decoder steps, refinement) and splits the result back, feeding diagnostics and metrics.
 """
@@ -17,7 +18,7 @@ from artemis.core.config import FeatureConfig
 from artemis.core.manifest import Manifest
 from artemis.service.decode import decode_cameras, decode_lidar, invalid
 from artemis.service.diagnostics import RoutingDiagnostics
-from artemis.service.features import build_features
+from artemis.service.features import camera_features, lidar_features, status_features
 from artemis.service.metrics import ServiceMetrics
 from artemis.service.parsing import BinaryPlanRequest
 from artemis.service.perception import perception_out
@@ -125,19 +126,26 @@ class Planner:
             )
         start = time.perf_counter()
         admitted_at = start if admitted_at is None else admitted_at
-        camera = self.feature_config.camera
-        images = decode_cameras(
-            request.cameras, camera.cameras, self.max_image_pixels, camera, self.decode_pool
-        )
-        lidar_field = "lidar" if isinstance(request, BinaryPlanRequest) else "lidar.points"
-        points = decode_lidar(
-            request.lidar.points, request.lidar.num_fields, self.max_points, lidar_field
-        )
-        decoded = time.perf_counter()
         ego = request.ego
-        camera, lidar, status = build_features(
-            images, points, ego.velocity, ego.acceleration, ego.driving_command, self.feature_config
-        )
+        status = status_features(ego.velocity, ego.acceleration, ego.driving_command)
+        # The LiDAR (bytes → points → BEV histogram) runs beside the camera decoding; a camera
+        # error is reported first, as the cameras come first in the contract.
+        lidar_job = self.decode_pool.submit(self._lidar, request)
+        try:
+            camera_cfg = self.feature_config.camera
+            images = decode_cameras(
+                request.cameras,
+                camera_cfg.cameras,
+                self.max_image_pixels,
+                camera_cfg,
+                self.decode_pool,
+            )
+        except BaseException:
+            lidar_job.cancel()
+            raise
+        lidar = lidar_job.result()
+        decoded = time.perf_counter()
+        camera = camera_features(images, self.feature_config)
         return Prepared(
             request_id=request_id,
             camera=camera,
@@ -156,6 +164,12 @@ class Planner:
             },
             perception=options.perception,
         )
+
+    def _lidar(self, request: PlanRequest | BinaryPlanRequest) -> np.ndarray:
+        field = "lidar" if isinstance(request, BinaryPlanRequest) else "lidar.points"
+        lidar = request.lidar
+        points = decode_lidar(lidar.points, lidar.num_fields, self.max_points, field)
+        return lidar_features(points, self.feature_config, field)
 
     def run(self, batch: list[Prepared]) -> list[PlanResponse]:
         """One runtime call for the whole batch (all with the same ``batch_key``)."""

@@ -1,7 +1,8 @@
 """Broken bundles for fault tests: a graph that onnxruntime fails on, and tampered copies.
 
 ``fragile_bundle`` replaces the refinement graph by a real ONNX graph with the same signature
-that only runs when the number of stacked runs is a multiple of 7 (a Reshape to [-1, 7·8·3]):
+that only runs when the number of stacked runs is a multiple of 7 (a Reshape to [-1, 7·8·3]),
+so the service using it must fix its threads and expert parallelism (their tuning plans 1 run):
 the warm-up (routed + 5 proposals + 1 sample = 7 runs) and such requests succeed, a plain
 request (1 run) makes onnxruntime raise mid-request.
 """

@@ -27,7 +27,9 @@ def client(
 ) -> Iterator[TestClient]:
     bundle = fragile_bundle(bundle_files.bundle, tmp_path_factory.mktemp("fragile") / "bundle")
     with TestClient(
-        create_app(ServiceSettings(bundle=bundle, threads=1, max_points=50_000))
+        create_app(
+            ServiceSettings(bundle=bundle, threads=1, expert_parallelism=1, max_points=50_000)
+        )
     ) as test_client:
         deadline = time.monotonic() + 60
         while test_client.get("/readyz").status_code != 200:
