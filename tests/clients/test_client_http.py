@@ -4,6 +4,7 @@ the CLI with its plot, and the typed models checked against the server's OpenAPI
 from __future__ import annotations
 
 import asyncio
+import http.server
 import json
 import pickle
 import re
@@ -12,7 +13,9 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from typing import ClassVar
 
+import httpx
 import numpy as np
 import pytest
 from PIL import Image
@@ -91,6 +94,68 @@ def test_binary_and_json_bodies_plan_alike(
     assert [p.trajectory for p in binary_plan.proposals] == [
         p.trajectory for p in json_plan.proposals
     ]
+
+
+class _JsonOnlyProxy(http.server.BaseHTTPRequestHandler):
+    """In front of the real server, what a server from before the binary body does: 415
+    for ``application/octet-stream``, everything else forwarded."""
+
+    upstream = ""
+    seen: ClassVar[list[str]] = []
+
+    def do_POST(self) -> None:
+        body = self.rfile.read(int(self.headers["Content-Length"]))
+        media = self.headers.get("Content-Type", "")
+        type(self).seen.append(media)
+        if media.startswith("application/octet-stream"):
+            answer = json.dumps(
+                {
+                    "error": {
+                        "code": "unsupported_media_type",
+                        "message": "body: send application/json",
+                        "request_id": "old",
+                    }
+                }
+            )
+            status, content = 415, answer.encode()
+        else:
+            response = httpx.post(
+                self.upstream + self.path,
+                content=body,
+                headers={"Content-Type": media},
+                timeout=60,
+            )
+            status, content = response.status_code, response.content
+        self.send_response(status)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(content)))
+        self.end_headers()
+        self.wfile.write(content)
+
+    def log_message(self, *args: object) -> None:
+        return
+
+
+def test_a_server_without_the_binary_body_gets_json(server: ServerProcess, scene_dir: Path) -> None:
+    _JsonOnlyProxy.upstream, _JsonOnlyProxy.seen = server.url, []
+    proxy = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _JsonOnlyProxy)
+    thread = threading.Thread(target=proxy.serve_forever, daemon=True)
+    thread.start()
+    try:
+        url = f"http://127.0.0.1:{proxy.server_address[1]}"
+        with ArtemisClient(url) as old, ArtemisClient(server.url) as new:
+            first = old.plan(builder_from_files(scene_dir))
+            second = old.plan(builder_from_files(scene_dir))
+            direct = new.plan(builder_from_files(scene_dir))
+            assert old.binary is False and new.binary is True
+    finally:
+        proxy.shutdown()
+        proxy.server_close()
+    assert _JsonOnlyProxy.seen[0].startswith("application/octet-stream")
+    assert all(media.startswith("application/json") for media in _JsonOnlyProxy.seen[1:])
+    assert len(_JsonOnlyProxy.seen) == 3
+    np.testing.assert_array_equal(first.trajectory_array(), direct.trajectory_array())
+    np.testing.assert_array_equal(second.trajectory_array(), direct.trajectory_array())
 
 
 def test_builders_from_files_arrays_and_pil_agree(server: ServerProcess, scene_dir: Path) -> None:

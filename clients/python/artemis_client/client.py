@@ -17,17 +17,27 @@ from artemis_client.models import ExpertsResponse, HealthResponse, PlanRequest, 
 PlanInput = PlanRequest | PlanRequestBuilder | dict[str, Any]
 
 
-def _plan_body(request: PlanInput, binary: bool) -> dict[str, Any]:
+UNSUPPORTED_MEDIA_TYPE = 415
+
+
+def _built(request: PlanInput) -> PlanRequest | dict[str, Any]:
+    return request.build() if isinstance(request, PlanRequestBuilder) else request
+
+
+def _plan_body(request: PlanRequest | dict[str, Any], binary: bool) -> dict[str, Any]:
     """httpx arguments of ``POST /plan``: the binary body for a built request where
     ``binary``, JSON otherwise (a plain dict is always sent as the JSON it is)."""
-    if isinstance(request, PlanRequestBuilder):
-        request = request.build()
     if isinstance(request, PlanRequest):
         if binary:
             body, headers = binary_plan_body(request)
             return {"content": body, "headers": headers}
         return {"json": request.model_dump(mode="json")}
     return {"json": dict(request)}
+
+
+def _binary_refused(error: ArtemisError, binary: bool) -> bool:
+    """A server from before the binary body answers it 415: send JSON from then on."""
+    return binary and error.status == UNSUPPORTED_MEDIA_TYPE
 
 
 class _Base:
@@ -42,7 +52,8 @@ class _Base:
         binary: bool = True,
     ) -> None:
         """``binary``: send ``plan`` requests as the binary body (raw camera files and
-        points after a JSON header) instead of JSON with base64 (see ``binary.py``)."""
+        points after a JSON header) instead of JSON with base64 (see ``binary.py``); a server
+        that answers it 415 (one from before the binary body) gets JSON from then on."""
         self.settings = ClientSettings(
             base_url=base_url.rstrip("/"),
             api_key=api_key,
@@ -85,7 +96,14 @@ class ArtemisClient(_Base):
             attempt += 1
 
     def plan(self, request: PlanInput) -> PlanResponse:
-        body = self._request("POST", "/plan", **_plan_body(request, self.binary))
+        request = _built(request)
+        try:
+            body = self._request("POST", "/plan", **_plan_body(request, self.binary))
+        except ArtemisError as error:
+            if not _binary_refused(error, self.binary and isinstance(request, PlanRequest)):
+                raise
+            self.binary = False
+            body = self._request("POST", "/plan", **_plan_body(request, False))
         return PlanResponse.model_validate(body)
 
     def experts(self) -> ExpertsResponse:
@@ -146,7 +164,14 @@ class AsyncArtemisClient(_Base):
             attempt += 1
 
     async def plan(self, request: PlanInput) -> PlanResponse:
-        body = await self._request("POST", "/plan", **_plan_body(request, self.binary))
+        request = _built(request)
+        try:
+            body = await self._request("POST", "/plan", **_plan_body(request, self.binary))
+        except ArtemisError as error:
+            if not _binary_refused(error, self.binary and isinstance(request, PlanRequest)):
+                raise
+            self.binary = False
+            body = await self._request("POST", "/plan", **_plan_body(request, False))
         return PlanResponse.model_validate(body)
 
     async def experts(self) -> ExpertsResponse:
