@@ -7,6 +7,7 @@ interrupted export never leaves a half-written bundle where the service would lo
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from collections.abc import Sequence
@@ -136,6 +137,14 @@ def model_from_checkpoint(payload: dict[str, Any], path: Path) -> ArtemisModel:
     return model.eval()
 
 
+def _publishable(folder: Path) -> None:
+    """The mode ``mkdir`` would give (``mkdtemp`` makes the folder private, 0700): a bundle is
+    read by the service's user, e.g. a container's non-root one."""
+    umask = os.umask(0)
+    os.umask(umask)
+    folder.chmod(0o777 & ~umask)
+
+
 def _prepare_target(out_dir: Path, force: bool) -> None:
     if not out_dir.exists():
         return
@@ -250,6 +259,7 @@ def export_bundle(
             )
         manifest = manifest.model_copy(update={"parity": parity.as_dict()})
         (work / MANIFEST_FILE).write_text(manifest.to_json())
+        _publishable(work)
         work.rename(out_dir)
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)

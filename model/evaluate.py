@@ -16,11 +16,13 @@ manoeuvre, events; ``world/scenarios.py``) into ``by_scenario.json`` and a print
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -125,11 +127,9 @@ def _bundle_planner(path: Path) -> tuple[Callable[[list[Scene]], np.ndarray], st
     return plan, f"bundle:{runtime.manifest.name}"
 
 
-def _url_planner(url: str, api_key: str | None) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
-    from artemis_client import ArtemisClient
+def _url_planner(client: Any) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
+    """Plans through a running service with ``client`` (an ``ArtemisClient``)."""
     from artemis_client.builders import CAMERAS, PlanRequestBuilder
-
-    client = ArtemisClient(url, api_key=api_key)
 
     def plan(scenes: list[Scene]) -> np.ndarray:
         out = []
@@ -144,7 +144,7 @@ def _url_planner(url: str, api_key: str | None) -> tuple[Callable[[list[Scene]],
             out.append(response.trajectory_array())
         return np.asarray(out, dtype=np.float64)
 
-    return plan, f"url:{url}"
+    return plan, f"url:{client.settings.base_url}"
 
 
 def _ego_mlp(args: argparse.Namespace, tokens: Sequence[str]) -> TrajectoriesPlanner:
@@ -161,17 +161,21 @@ def _ego_mlp(args: argparse.Namespace, tokens: Sequence[str]) -> TrajectoriesPla
 def _model_planner(
     args: argparse.Namespace, tokens: Sequence[str], routing: dict[str, dict]
 ) -> TrajectoriesPlanner:
-    if args.checkpoint is not None:
-        plan, name = _checkpoint_planner(args.checkpoint, args.force_expert, routing)
-    elif args.bundle is not None:
-        plan, name = _bundle_planner(args.bundle)
-    else:
-        plan, name = _url_planner(args.url, args.api_key)
-    loader = SceneLoader(args.data, args.split, NAVTEST_FILTER)
-    poses: dict[str, np.ndarray] = {}
-    for scenes in _scenes(loader, tokens):
-        for scene, trajectory in zip(scenes, plan(scenes)):
-            poses[scene.token] = trajectory
+    with contextlib.ExitStack() as stack:
+        if args.checkpoint is not None:
+            plan, name = _checkpoint_planner(args.checkpoint, args.force_expert, routing)
+        elif args.bundle is not None:
+            plan, name = _bundle_planner(args.bundle)
+        else:
+            from artemis_client import ArtemisClient
+
+            client = stack.enter_context(ArtemisClient(args.url, api_key=args.api_key))
+            plan, name = _url_planner(client)
+        loader = SceneLoader(args.data, args.split, NAVTEST_FILTER)
+        poses: dict[str, np.ndarray] = {}
+        for scenes in _scenes(loader, tokens):
+            for scene, trajectory in zip(scenes, plan(scenes)):
+                poses[scene.token] = trajectory
     return TrajectoriesPlanner(poses, ScoringConfig(), source=name, name=name)
 
 

@@ -68,9 +68,14 @@ def final_validation(run: Path) -> dict[str, float]:
     }
 
 
-def eval_scores(name: str, folder: Path) -> dict[str, float]:
+def eval_scores(name: str, folder: Path, submetrics: bool = False) -> dict[str, float]:
+    """PDMS and EPDMS of one ``artemis eval`` folder; with ``submetrics`` every mean (the
+    sub-metrics say where the planner loses points)."""
     means = json.loads((folder / "summary.json").read_text())["means"]
-    return {f"{name}_pdms": float(means["pdms"]), f"{name}_epdms": float(means["score"])}
+    scores = {f"{name}_pdms": float(means["pdms"]), f"{name}_epdms": float(means["score"])}
+    if submetrics:
+        scores |= {f"{name}_{k}": float(v) for k, v in means.items() if k not in ("pdms", "score")}
+    return scores
 
 
 def main() -> None:
@@ -88,7 +93,7 @@ def main() -> None:
         args.cache, args.split, config, artemis_eval
     )
     for name, folder in evals.items():
-        scores |= eval_scores(name, Path(folder))
+        scores |= eval_scores(name, Path(folder), submetrics=name == "artemis")
     args.out.write_text(json.dumps(scores, indent=2) + "\n")
     print(json.dumps(scores, indent=2))
 

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Regenerate bundles/artemis-demo from scratch: data -> cache -> train -> evaluate -> export.
-# Every knob is an environment variable; the defaults are the shipped demo bundle's schedule
-# (its checkpoint is step 2200 of this 600 + 3400-step run, stopped for time). About
-# 65 min of wall time on an otherwise idle 2-core machine: ~20 min data, ~3 min cache,
-# ~30 min training at ~0.45 s/step, ~10 min evaluation and export).
+# Every knob is an environment variable; the defaults are the shipped demo bundle's recipe:
+# the paper-tables splits (train 240 logs seed 101, val 10 logs seed 102, held-out test 30
+# logs seed 103, the three front cameras) and 600 + 4800 steps at batch 16, validated on val
+# (never on test). About 1 h 45 min on an otherwise idle 2-core machine: ~12 min data, ~3 min
+# cache, ~70 min training, ~15 min evaluation and export (the shipped run took 44 min of
+# training on one core beside another job).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,37 +17,43 @@ RUN=${RUN:-$WORK/train}
 EVAL=${EVAL:-$WORK/eval}
 BUNDLE=${BUNDLE:-bundles/artemis-demo}
 TRAIN_SCENES=${TRAIN_SCENES:-240}
-TEST_SCENES=${TEST_SCENES:-40}
-TRAIN_SEED=${TRAIN_SEED:-1}
-TEST_SEED=${TEST_SEED:-2}
+VAL_SCENES=${VAL_SCENES:-10}
+TEST_SCENES=${TEST_SCENES:-30}
+TRAIN_SEED=${TRAIN_SEED:-101}
+VAL_SEED=${VAL_SEED:-102}
+TEST_SEED=${TEST_SEED:-103}
+CAMERAS=${CAMERAS:-CAM_F0,CAM_L0,CAM_R0}
 WORKERS=${WORKERS:-2}
 STEPS_PERCEPTION=${STEPS_PERCEPTION:-600}
-STEPS_E2E=${STEPS_E2E:-3400}
+STEPS_E2E=${STEPS_E2E:-4800}
 BATCH_SIZE=${BATCH_SIZE:-16}
 SEED=${SEED:-0}
 
 step() { printf '\n== %s\n' "$*"; }
 
-step "1/5 synthetic data ($TRAIN_SCENES train, $TEST_SCENES test logs) -> $DATA"
-[ -d "$DATA/navsim_logs/train" ] || "$BIN/artemis" world generate --out "$DATA" --split train --scenes "$TRAIN_SCENES" --seed "$TRAIN_SEED" --workers "$WORKERS"
-[ -d "$DATA/navsim_logs/test" ] || "$BIN/artemis" world generate --out "$DATA" --split test --scenes "$TEST_SCENES" --seed "$TEST_SEED" --workers "$WORKERS"
+step "1/5 synthetic data ($TRAIN_SCENES train, $VAL_SCENES val, $TEST_SCENES test logs) -> $DATA"
+for spec in "train $TRAIN_SCENES $TRAIN_SEED" "val $VAL_SCENES $VAL_SEED" "test $TEST_SCENES $TEST_SEED"; do
+  set -- $spec
+  [ -d "$DATA/navsim_logs/$1" ] || "$BIN/artemis" world generate --out "$DATA" --split "$1" \
+    --scenes "$2" --seed "$3" --cameras "$CAMERAS" --workers "$WORKERS"
+done
 
 step "2/5 feature cache (navtrain filter: 4 + 10 frames, a window at every frame) -> $CACHE"
-for split in train test; do
+for split in train val test; do
   "$BIN/artemis" cache --data "$DATA" --split "$split" --config demo --out "$CACHE" --workers "$WORKERS" --no-progress
 done
 
 step "3/5 staged training -> $RUN"
-"$BIN/artemis" train --data "$DATA" --split train --val-split test --config demo --out "$RUN" \
+"$BIN/artemis" train --data "$DATA" --split train --val-split val --config demo --out "$RUN" \
   --cache "$CACHE" --steps-perception "$STEPS_PERCEPTION" --steps-e2e "$STEPS_E2E" \
-  --batch-size "$BATCH_SIZE" --seed "$SEED" --val-every 400 --checkpoint-every 200 --no-progress \
+  --batch-size "$BATCH_SIZE" --seed "$SEED" --val-every 1000 --checkpoint-every 100 --no-progress \
   $( [ -f "$RUN/checkpoints/last.pt" ] && echo --resume )
 "$BIN/artemis" train plot "$RUN"
 
 step "4/5 evaluate on the held-out test split (PDMS / EPDMS, open-loop ADE/FDE)"
 METRIC_CACHE=${METRIC_CACHE:-$WORK/metric-cache}
 "$BIN/artemis" eval --checkpoint "$RUN/checkpoints/end_to_end.pt" --data "$DATA" --split test --out "$EVAL/artemis" \
-  --cache "$METRIC_CACHE" --workers "$WORKERS" --no-progress
+  --cache "$METRIC_CACHE" --workers "$WORKERS" --no-progress --by scenario
 for planner in constant-velocity human pdm-closed ego-mlp; do
   "$BIN/artemis" eval --planner "$planner" --data "$DATA" --split test --train-split train --out "$EVAL/$planner" \
     --cache "$METRIC_CACHE" --workers "$WORKERS" --no-progress
@@ -57,7 +65,7 @@ done
 
 step "5/5 export -> $BUNDLE (the figures above go into its manifest)"
 "$BIN/artemis" export --checkpoint "$RUN/checkpoints/end_to_end.pt" --out "$BUNDLE" \
-  --name artemis-demo --data "synthetic: train seed $TRAIN_SEED ($TRAIN_SCENES logs), test seed $TEST_SEED ($TEST_SCENES logs)" \
+  --name artemis-demo --data "synthetic: train seed $TRAIN_SEED ($TRAIN_SCENES logs), val seed $VAL_SEED ($VAL_SCENES logs), scores on the held-out test split seed $TEST_SEED ($TEST_SCENES logs); $STEPS_PERCEPTION + $STEPS_E2E steps at batch $BATCH_SIZE, seed $SEED" \
   --scores "$WORK/scores.json" --force
 "$BIN/artemis" eval --bundle "$BUNDLE" --data "$DATA" --split test --out "$EVAL/bundle" \
   --cache "$METRIC_CACHE" --workers "$WORKERS" --no-progress

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -32,6 +33,9 @@ def test_bundle_layout_and_manifest(demo_bundle: Path, checkpoint_seed: int) -> 
     assert sorted(p.name for p in demo_bundle.iterdir()) == sorted(
         [MANIFEST_FILE, *(f"{g}.onnx" for g in graphs)]
     )
+    umask = os.umask(0)
+    os.umask(umask)
+    assert demo_bundle.stat().st_mode & 0o777 == 0o777 & ~umask  # not mkdtemp's private 0700
     manifest = load_bundle_manifest(demo_bundle)
     assert manifest.name == "artemis-demo"
     assert manifest.config["name"] == "demo"
