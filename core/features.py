@@ -86,27 +86,62 @@ def jpeg_reduction(image_width: int, image_height: int, cfg: CameraConfig) -> in
 
 
 def image_reduction(image: Image.Image, cfg: CameraConfig) -> int:
-    """:func:`jpeg_reduction` for a JPEG, 1 for anything else (a PNG decodes at full size)."""
-    return jpeg_reduction(*image.size, cfg) if image.format == "JPEG" else 1
+    """:func:`jpeg_reduction` of an opened camera image (any format, see :func:`camera_array`)."""
+    return jpeg_reduction(*image.size, cfg)
+
+
+def reduce_pixels(image: np.ndarray, reduction: int) -> np.ndarray:
+    """A decoded RGB uint8 image ``[H, W, 3]`` at 1/``reduction`` by block averaging, to the
+    size a JPEG draft decode gives (``ceil(H/r) × ceil(W/r)``; the last partial blocks
+    average what they hold).
+
+    For cameras that arrive as pixels (a PNG, the arrays of a NAVSIM ``AgentInput``), so that a
+    model trained on draft-decoded JPEGs sees the same features: on the synthetic JPEGs the
+    block average differs from libjpeg's scaled IDCT by 0.16 levels on average (9 at most).
+    """
+    if reduction <= 1:
+        return image
+    height, width = image.shape[:2]
+    rows, cols = -(-height // reduction), -(-width // reduction)
+    sums = np.add.reduceat(
+        np.add.reduceat(image.astype(np.float32), np.arange(0, height, reduction), axis=0),
+        np.arange(0, width, reduction),
+        axis=1,
+    )
+    counts = np.outer(
+        np.diff(np.append(np.arange(0, height, reduction), height)),
+        np.diff(np.append(np.arange(0, width, reduction), width)),
+    )[:, :, None]
+    return np.round(sums / counts).astype(np.uint8).reshape(rows, cols, -1)
 
 
 def camera_array(image: Image.Image, cfg: CameraConfig, reduction: int | None = None) -> np.ndarray:
-    """RGB uint8 ``[H, W, 3]`` of an opened, not yet loaded, camera image.
+    """RGB uint8 ``[H, W, 3]`` of an opened, not yet loaded, camera image at ``reduction``
+    (default :func:`image_reduction`).
 
-    A JPEG is decoded at ``reduction`` (default :func:`image_reduction`) with
-    ``Image.draft``, so the pixels that the stitch would throw away are never computed;
-    anything else decodes at full size.
+    A JPEG is decoded at that reduction with ``Image.draft``, so the pixels that the stitch
+    would throw away are never computed; anything else decodes at full size and is brought
+    to the same size by :func:`reduce_pixels`.
     """
     reduction = image_reduction(image, cfg) if reduction is None else reduction
     if image.format == "JPEG" and reduction > 1:
         width, height = image.size
         image.draft("RGB", (width // reduction, height // reduction))
-    return np.asarray(image.convert("RGB"))
+        return np.asarray(image.convert("RGB"))
+    return reduce_pixels(np.asarray(image.convert("RGB")), reduction)
+
+
+def pixel_arrays(images: Mapping[str, np.ndarray], cfg: CameraConfig) -> dict[str, np.ndarray]:
+    """Cameras given as decoded full-size pixels, at the :func:`jpeg_reduction` the frame's
+    JPEGs would decode at (:func:`reduce_pixels`): the features of a draft-decoded JPEG."""
+    reductions = [jpeg_reduction(a.shape[1], a.shape[0], cfg) for a in images.values()]
+    reduction = min(reductions, default=1)
+    return {name: reduce_pixels(np.asarray(a), reduction) for name, a in images.items()}
 
 
 def common_reduction(images: Iterable[Image.Image], cfg: CameraConfig) -> int:
     """The reduction every camera of one frame can take: all cameras must decode to one size
-    (a PNG among JPEGs keeps them all at full size)."""
+    (cameras of different sizes take the smallest reduction any of them allows)."""
     return min((image_reduction(image, cfg) for image in images), default=1)
 
 

@@ -58,7 +58,10 @@ class BundleBackend:
         return tuple(FeatureConfig.from_dict(manifest.preprocessing).camera.cameras)
 
     def plan(self, frame: FrameInputs) -> np.ndarray:
-        camera = features.stitch_cameras(frame.images, self.config.camera)
+        # AgentInput holds decoded full-size pixels: reduced as the JPEGs of the training cache
+        # were decoded (draft), so the features are the ones the model was trained on.
+        images = features.pixel_arrays(frame.images, self.config.camera)
+        camera = features.stitch_cameras(images, self.config.camera)
         lidar = features.lidar_bev(frame.points, self.config.lidar)
         status = features.ego_status(frame.velocity, frame.acceleration, frame.command)
         result = self.runtime.plan(camera[None], lidar[None], status[None])

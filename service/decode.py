@@ -115,9 +115,10 @@ def decode_cameras(
     """Every expected camera decoded; missing or unknown names are errors.
 
     The headers are read first, so that all cameras decode at one JPEG reduction
-    (:func:`artemis.core.features.common_reduction`: a PNG among JPEGs keeps them all at
-    full size); the pixels then decode on ``pool`` in parallel where given (Pillow releases
-    the GIL while it decodes).
+    (:func:`artemis.core.features.common_reduction`; a PNG decodes at full size and is
+    block-averaged to the same size, :func:`artemis.core.features.reduce_pixels`); the
+    pixels then decode on ``pool`` in parallel where given (Pillow releases the GIL while it
+    decodes).
     """
     missing = [name for name in expected if name not in cameras]
     if missing:

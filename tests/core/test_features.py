@@ -206,7 +206,7 @@ def test_an_exact_size_stitch_equals_the_interpolating_path() -> None:
 
 def test_one_frame_decodes_at_one_reduction_even_with_a_png_among_jpegs() -> None:
     """The fuzzer's find: draft-decoded JPEGs beside a full-size PNG differed in size. All
-    cameras of a frame share the smallest reduction any of them allows (a PNG: 1)."""
+    cameras of a frame share one reduction; a PNG is block-averaged to it."""
     import base64
     import io
 
@@ -221,12 +221,42 @@ def test_one_frame_decodes_at_one_reduction_even_with_a_png_among_jpegs() -> Non
     Image.open(io.BytesIO(jpeg)).save(png, "PNG")
     files = {"cam_l0": png.getvalue(), "cam_f0": jpeg, "cam_r0": jpeg}
     opened = {n: Image.open(io.BytesIO(b)) for n, b in files.items()}
-    assert common_reduction(opened.values(), cfg) == 1
-    assert {a.shape for a in camera_arrays(opened, cfg).values()} == {(1080, 1920, 3)}
+    assert common_reduction(opened.values(), cfg) == 4
+    arrays = camera_arrays(opened, cfg)
+    assert {a.shape for a in arrays.values()} == {(270, 480, 3)}
+    assert np.abs(arrays["cam_l0"].astype(int) - arrays["cam_f0"]).mean() < 0.5
     payload = {n: base64.b64encode(b).decode() for n, b in files.items()}
     decoded = decode_cameras(payload, cfg.cameras, 4096 * 4096, cfg)
-    assert {a.shape for a in decoded.values()} == {(1080, 1920, 3)}
+    assert {a.shape for a in decoded.values()} == {(270, 480, 3)}
     assert stitch_cameras(decoded, cfg).shape == (3, 256, 1024)
     payload["cam_l0"] = payload["cam_f0"]
     decoded = decode_cameras(payload, cfg.cameras, 4096 * 4096, cfg)
     assert {a.shape for a in decoded.values()} == {(270, 480, 3)}
+
+
+def test_pixels_are_reduced_as_a_jpeg_draft_decodes_them() -> None:
+    """Cameras that arrive decoded (PNG, a NAVSIM AgentInput's arrays) get the features of
+    their draft-decoded JPEG: block averaging matches libjpeg's scaled IDCT closely."""
+    import io
+
+    from PIL import Image
+
+    from artemis.core.features import camera_array, pixel_arrays, reduce_pixels
+
+    cfg = CameraConfig()
+    jpeg = _scene_jpeg(1920, 1080)
+    drafted = camera_array(Image.open(io.BytesIO(jpeg)), cfg)
+    full = np.asarray(Image.open(io.BytesIO(jpeg)).convert("RGB"))
+    reduced = pixel_arrays(dict.fromkeys(cfg.cameras, full), cfg)
+    assert {a.shape for a in reduced.values()} == {drafted.shape} == {(270, 480, 3)}
+    assert np.abs(reduced["cam_f0"].astype(int) - drafted).mean() < 0.5
+    np.testing.assert_allclose(
+        stitch_cameras(reduced, cfg),
+        stitch_cameras(dict.fromkeys(cfg.cameras, drafted), cfg),
+        atol=0.1,
+    )
+    odd = np.arange(5 * 7 * 3, dtype=np.uint8).reshape(5, 7, 3)
+    out = reduce_pixels(odd, 4)
+    assert out.shape == (2, 2, 3)
+    np.testing.assert_array_equal(out[1, 1], np.round(odd[4:, 4:].reshape(-1, 3).mean(0)))
+    assert reduce_pixels(odd, 1) is odd
