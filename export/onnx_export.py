@@ -6,8 +6,9 @@ computation is the trained one (no re-implementation):
 * ``perception.onnx``: (camera, lidar, status) → bev_tokens, ego_query (Q_s), plan_queries (the
   initial query buffer, learned queries + positional embedding), bev_semantic, agent_states,
   agent_logits, agent_queries, semantic_features (the refinement's F_sem: it depends on the
-  scene alone, so it is computed once per plan, not once per refined trajectory). The buffer is a perception output because it is the only
-  batch-sized constant the loop needs; the runtime then needs no weights outside the graphs.
+  scene alone, so it is computed once per plan, not once per refined trajectory). The buffer
+  is a perception output because it is the only batch-sized constant the loop needs; the
+  runtime then needs no weights outside the graphs.
 * ``bev_kv.onnx``: bev_tokens → the cross-attention keys and values of every layer of every
   expert, [B, experts, layers, heads, N, D/heads] each (private experts, then shared): once
   per plan instead of at every step and for every row.
