@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import base64
 import io
-import json
 import statistics
 import tempfile
 import threading
@@ -40,6 +39,8 @@ import numpy as np
 from http_server import run_clients, running
 from PIL import Image
 from results_io import emit, machine
+
+from artemis_client.binary import binary_body
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
@@ -80,18 +81,9 @@ class Payload:
         options = {"proposals": proposals}
         if body == "binary":
             points = self.points.astype("<f4").tobytes()
-            header = {
-                "ego": self.ego,
-                "cameras": {n: {"binary_data_size": len(d)} for n, d in self.cameras.items()},
-                "lidar": {"num_fields": self.points.shape[1], "binary_data_size": len(points)},
-                "options": options,
-            }
-            head = json.dumps(header).encode()
-            headers = {
-                "Content-Type": "application/octet-stream",
-                "Inference-Header-Content-Length": str(len(head)),
-            }
-            return {"content": b"".join([head, *self.cameras.values(), points]), "headers": headers}
+            fields = self.points.shape[1]
+            content, headers = binary_body(self.ego, self.cameras, points, fields, options)
+            return {"content": content, "headers": headers}
         cameras = {n: base64.b64encode(d).decode() for n, d in self.cameras.items()}
         points = base64.b64encode(self.points.astype("<f4").tobytes()).decode()
         lidar = {"points": points, "num_fields": self.points.shape[1]}

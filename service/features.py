@@ -60,16 +60,3 @@ def lidar_features(
         return features.lidar_bev(points, config.lidar)
     except ValueError as exc:
         raise ApiError(422, "invalid_lidar", f"{field}: {exc}") from None
-
-
-def build_features(
-    images: Mapping[str, np.ndarray],
-    points: np.ndarray,
-    velocity: Sequence[float],
-    acceleration: Sequence[float],
-    command: str,
-    config: FeatureConfig,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """camera [3, H, W], LiDAR BEV [C, H, W] and ego status [8], all float32, unbatched."""
-    status = status_features(velocity, acceleration, command)
-    return camera_features(images, config), lidar_features(points, config), status

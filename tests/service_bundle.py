@@ -190,22 +190,14 @@ def plan_body(folder: Path, **options: Any) -> dict[str, Any]:
 def binary_body(
     body: dict[str, Any], order: tuple[str, ...] | None = None
 ) -> tuple[bytes, dict[str, str]]:
-    """A JSON ``/plan`` body re-encoded as the binary body: its header and request headers
-    (the cameras in ``order``, default the body's)."""
+    """A JSON ``/plan`` body re-encoded as the binary body (the SDK's framing): its bytes and
+    request headers (the cameras in ``order``, default the body's)."""
+    from artemis_client.binary import binary_body as encode
+
     cameras = {n: base64.b64decode(body["cameras"][n]) for n in order or tuple(body["cameras"])}
     points = base64.b64decode(body["lidar"]["points"])
-    header = {
-        "ego": body["ego"],
-        "cameras": {n: {"binary_data_size": len(data)} for n, data in cameras.items()},
-        "lidar": {"num_fields": body["lidar"]["num_fields"], "binary_data_size": len(points)},
-        "options": body.get("options", {}),
-    }
-    head = json.dumps(header).encode()
-    headers = {
-        "Content-Type": "application/octet-stream",
-        "Inference-Header-Content-Length": str(len(head)),
-    }
-    return b"".join([head, *cameras.values(), points]), headers
+    lidar_fields = body["lidar"]["num_fields"]
+    return encode(body["ego"], cameras, points, lidar_fields, body.get("options", {}))
 
 
 def png_b64(size: tuple[int, int] = IMAGE_SIZE) -> str:

@@ -12,17 +12,15 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from hostile_payloads import encoded, jpeg_claiming, png_claiming
 from service_bundle import BundleFiles
 
-from artemis.core.config import FeatureConfig
 from artemis.service.app import create_app
 from artemis.service.decode import decode_cameras, decode_image
 from artemis.service.errors import ApiError, bounded, error_body, name_list
-from artemis.service.features import build_features
+from artemis.service.features import status_features
 from artemis.service.image_header import image_header
 from artemis.service.parsing import is_json_media_type, parse_plan_request
 from artemis.service.settings import MAX_ERROR_MESSAGE_CHARS, ServiceSettings
@@ -162,11 +160,8 @@ def test_decompression_bombs_are_422_from_the_header() -> None:
 
 def test_float32_overflow_in_features_is_422() -> None:
     """Issue 13.1, behind the schema: a float64 that float32 cannot hold never reaches ORT."""
-    images = {n: np.zeros((36, 64, 3), np.uint8) for n in CAMS}
     with pytest.raises(ApiError) as info:
-        build_features(
-            images, np.zeros((1, 3), np.float32), [3.5e38, 0], [0, 0], "left", FeatureConfig()
-        )
+        status_features([3.5e38, 0], [0, 0], "left")
     assert (info.value.status_code, info.value.code) == (422, "validation_error")
     assert info.value.message.startswith("ego:")
 

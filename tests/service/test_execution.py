@@ -94,13 +94,21 @@ def test_runtime_reports_what_really_runs() -> None:
     assert info["spinning"] is False
 
 
-def test_thread_tuning_keeps_the_fastest_and_plans_the_same() -> None:
-    runtime = PlannerRuntime(DEMO, intra_op_threads=2)
-    rng = np.random.default_rng(0)
+def random_inputs(
+    runtime: PlannerRuntime, seed: int, command: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random camera and LiDAR features and a status with driving command ``command``."""
+    rng = np.random.default_rng(seed)
     camera = rng.random((1, *runtime.camera_shape), dtype=np.float32)
     lidar = rng.random((1, *runtime.lidar_shape), dtype=np.float32)
     status = np.zeros((1, 8), dtype=np.float32)
-    status[0, 1] = 1.0
+    status[0, command] = 1.0
+    return camera, lidar, status
+
+
+def test_thread_tuning_keeps_the_fastest_and_plans_the_same() -> None:
+    runtime = PlannerRuntime(DEMO, intra_op_threads=2)
+    camera, lidar, status = random_inputs(runtime, seed=0, command=1)
     before = runtime.plan(camera, lidar, status).trajectory
     timings = runtime.tune_threads((2, 1), plans=2)
     assert set(timings) == {"perception", "decoder", "refinement"}
@@ -113,11 +121,7 @@ def test_thread_tuning_keeps_the_fastest_and_plans_the_same() -> None:
 
 def test_expert_parallelism_tuning_keeps_the_fastest_and_plans_the_same() -> None:
     runtime = PlannerRuntime(DEMO, intra_op_threads=1)
-    rng = np.random.default_rng(1)
-    camera = rng.random((1, *runtime.camera_shape), dtype=np.float32)
-    lidar = rng.random((1, *runtime.lidar_shape), dtype=np.float32)
-    status = np.zeros((1, 8), dtype=np.float32)
-    status[0, 0] = 1.0
+    camera, lidar, status = random_inputs(runtime, seed=1, command=0)
     before = runtime.plan(camera, lidar, status, proposals=True)
     assert runtime.blocks_per_step == runtime.top_k + runtime.manifest.experts.num_shared
     timings = runtime.tune_expert_parallelism((1, runtime.blocks_per_step), plans=2)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import base64
 import json
+from collections.abc import Mapping
+from typing import Any
 
 from artemis_client.models import PlanRequest
 
@@ -18,16 +20,32 @@ BINARY_MEDIA_TYPE = "application/octet-stream"
 HEADER_LENGTH = "Inference-Header-Content-Length"
 
 
-def binary_plan_body(request: PlanRequest) -> tuple[bytes, dict[str, str]]:
-    """The body and the request headers (Content-Type, header length) of ``request``."""
-    cameras = {name: base64.b64decode(data) for name, data in request.cameras.items()}
-    points = base64.b64decode(request.lidar.points)
+def binary_body(
+    ego: Mapping[str, Any],
+    cameras: Mapping[str, bytes],
+    points: bytes,
+    num_fields: int,
+    options: Mapping[str, Any],
+) -> tuple[bytes, dict[str, str]]:
+    """The body and request headers of raw parts: each camera's JPEG/PNG file (in the
+    mapping's order) and the points (N×``num_fields`` little-endian float32 bytes)."""
     header = {
-        "ego": request.ego.model_dump(mode="json"),
+        "ego": dict(ego),
         "cameras": {name: {"binary_data_size": len(data)} for name, data in cameras.items()},
-        "lidar": {"num_fields": request.lidar.num_fields, "binary_data_size": len(points)},
-        "options": request.options.model_dump(mode="json"),
+        "lidar": {"num_fields": num_fields, "binary_data_size": len(points)},
+        "options": dict(options),
     }
     head = json.dumps(header, separators=(",", ":")).encode()
     body = b"".join([head, *cameras.values(), points])
     return body, {"Content-Type": BINARY_MEDIA_TYPE, HEADER_LENGTH: str(len(head))}
+
+
+def binary_plan_body(request: PlanRequest) -> tuple[bytes, dict[str, str]]:
+    """The body and the request headers (Content-Type, header length) of ``request``."""
+    return binary_body(
+        request.ego.model_dump(mode="json"),
+        {name: base64.b64decode(data) for name, data in request.cameras.items()},
+        base64.b64decode(request.lidar.points),
+        request.lidar.num_fields,
+        request.options.model_dump(mode="json"),
+    )
