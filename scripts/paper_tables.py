@@ -8,7 +8,9 @@
 Every trained row uses the same data (a 240-log train split, a 10-log validation split, a
 held-out 30-log test split; three distinct seeds), the same ``bench`` schedule (the ``demo``
 model, 300 perception + 1,500 end-to-end steps at batch 16: about 15 minutes on 2 cores)
-and the same evaluation (``artemis eval --checkpoint … --by scenario`` on the test split).
+and the same evaluation (``artemis eval --checkpoint … --by scenario`` on the test split),
+except the data-against-steps rows, which change exactly one of them: a 480-log train split
+(``train-large``, its own seed, generated when first needed) or twice the steps.
 A row's result lands in ``docs/results/<key>.json`` with the exact commands that made it;
 a row whose JSON exists is skipped, and an interrupted training resumes from its last
 checkpoint (``artemis train --resume``). Work files live under ``runs/tables/``.
@@ -34,25 +36,27 @@ TRAIN_SEEDS = (0, 1, 2)
 # --smoke: the whole pipeline on a tiny benchmark (a test runs it), nothing to report from.
 BENCH = {
     "splits": {"train": (240, 101), "val": (10, 102), "test": (30, 103)},
+    "extra_splits": {"train-large": (480, 104)},
     "schedule": {"steps-perception": 300, "steps-e2e": 1500, "batch-size": 16},
 }
 SMOKE = {
     "splits": {"train": (2, 101), "val": (1, 102), "test": (1, 103)},
+    "extra_splits": {"train-large": (3, 104)},
     "schedule": {"steps-perception": 1, "steps-e2e": 1, "batch-size": 2},
 }
 WORK = ROOT / "runs" / "tables"
 RESULTS = ROOT / "docs" / "results"
-SPLITS = BENCH["splits"]
+SPLITS, EXTRA_SPLITS = BENCH["splits"], BENCH["extra_splits"]
 SCHEDULE = BENCH["schedule"]
 DATA, CACHE, METRIC_CACHE = WORK / "data", WORK / "cache", WORK / "metric-cache"
 
 
 def configure(work: Path, results: Path, smoke: bool) -> None:
     """Point the run at other folders, or at the tiny smoke benchmark."""
-    global WORK, RESULTS, SPLITS, SCHEDULE, DATA, CACHE, METRIC_CACHE
+    global WORK, RESULTS, SPLITS, EXTRA_SPLITS, SCHEDULE, DATA, CACHE, METRIC_CACHE
     WORK, RESULTS = work, results
     bench = SMOKE if smoke else BENCH
-    SPLITS, SCHEDULE = bench["splits"], bench["schedule"]
+    SPLITS, EXTRA_SPLITS, SCHEDULE = bench["splits"], bench["extra_splits"], bench["schedule"]
     DATA, CACHE, METRIC_CACHE = WORK / "data", WORK / "cache", WORK / "metric-cache"
 
 
@@ -69,6 +73,13 @@ class Row:
     planner: str | None = None  # a built-in planner of `artemis eval --planner` instead
     eval_args: tuple[str, ...] = ()
     checkpoint_of: str | None = None  # score another row's checkpoint (no training)
+    train_split: str = "train"
+    schedule_scale: int = 1  # multiplies both stages' steps of the bench schedule
+
+    @property
+    def schedule(self) -> dict[str, int]:
+        steps = ("steps-perception", "steps-e2e")
+        return {k: v * self.schedule_scale if k in steps else v for k, v in SCHEDULE.items()}
 
     @property
     def trained(self) -> bool:
@@ -114,6 +125,20 @@ def _rows() -> list[Row]:
                 seed=seed,
             )
         )
+    scale = {
+        "experts-3": ("3 private experts", {"planner.num_private_experts": 3}),
+        "experts-10": ("10 private experts", {"planner.num_private_experts": 10}),
+        "top-1": ("top-1 routing", {"planner.top_k": 1}),
+        "top-3": ("top-3 routing", {"planner.top_k": 3}),
+        "refinement-1": ("1 refinement layer", {"refinement.cross_attention_layers": 1}),
+        "refinement-3": ("3 refinement layers", {"refinement.cross_attention_layers": 3}),
+    }
+    for name, (label, changes) in scale.items():
+        rows.append(Row(f"scale-{name}-s0", "scale", label, changes=changes))
+    rows.append(
+        Row("data-480-logs-s0", "data", "480 training logs, 1,800 steps", train_split="train-large")
+    )
+    rows.append(Row("data-2x-steps-s0", "data", "240 training logs, 3,600 steps", schedule_scale=2))
     for expert in range(5):
         rows.append(
             Row(
@@ -159,19 +184,24 @@ def _commit() -> str:
 
 
 def prepare() -> None:
-    log = WORK / "prepare.log"
     WORK.mkdir(parents=True, exist_ok=True)
     if not (WORK / "data_commit.txt").is_file():
         (WORK / "data_commit.txt").write_text(_commit() + "\n")
-    for split, (logs, seed) in SPLITS.items():
-        if (DATA / "navsim_logs" / split).is_dir():
-            continue
+    for split in SPLITS:
+        ensure_split(split)
+
+
+def ensure_split(split: str) -> None:
+    """Generate ``split`` unless it is there; cache the features of a training split."""
+    log = WORK / "prepare.log"
+    logs, seed = {**SPLITS, **EXTRA_SPLITS}[split]
+    if not (DATA / "navsim_logs" / split).is_dir():
         _run(
             [str(BIN / "artemis"), "world", "generate", "--out", str(DATA), "--split", split,
              "--scenes", str(logs), "--seed", str(seed), "--cameras", FRONT, "--workers", "2"],
             log,
         )  # fmt: skip
-    for split in ("train", "val"):
+    if split != "test":
         _run(
             [str(BIN / "artemis"), "cache", "--data", str(DATA), "--split", split, "--config",
              "demo", "--out", str(CACHE), "--workers", "2", "--no-progress"],
@@ -199,14 +229,15 @@ def _checkpoint(key: str) -> Path:
 def train(row: Row) -> list[str]:
     run = WORK / row.key / "train"
     command = [
-        str(BIN / "artemis"), "train", "--data", str(DATA), "--split", "train",
+        str(BIN / "artemis"), "train", "--data", str(DATA), "--split", row.train_split,
         "--val-split", "val", "--config", str(_model_config(row)), "--cache", str(CACHE),
         "--out", str(run), "--seed", str(row.seed), "--val-every", "500",
         "--checkpoint-every", "100", "--no-progress", "--no-val-pdms",
-        *(f"--{k}={v}" for k, v in SCHEDULE.items()),
+        *(f"--{k}={v}" for k, v in row.schedule.items()),
     ]  # fmt: skip
     if _checkpoint(row.key).is_file():
         return _relative(command)
+    ensure_split(row.train_split)
     resume = ["--resume"] if (run / "checkpoints" / "last.pt").is_file() else []
     _run(command + resume, WORK / row.key / "train.log")
     return _relative(command)
@@ -294,8 +325,13 @@ def run_row(row: Row) -> Path:
         "seed": row.seed if row.trained else None,
         "preset": row.preset,
         "changes": row.changes,
-        "schedule": SCHEDULE if row.trained else None,
-        "splits": {k: {"logs": n, "seed": s} for k, (n, s) in SPLITS.items()},
+        "schedule": row.schedule if row.trained else None,
+        "splits": {
+            k: {"logs": n, "seed": s}
+            for k, (n, s) in {**SPLITS, **EXTRA_SPLITS}.items()
+            if k in ("val", "test", row.train_split)
+        },
+        "train_split": row.train_split if row.trained else None,
         "data_commit": (WORK / "data_commit.txt").read_text().strip(),
         "code_commit": _commit(),
         "commands": [shlex.join(c) for c in commands],

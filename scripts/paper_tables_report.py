@@ -16,12 +16,19 @@ from artemis.world.scoring.evaluate import EPDMS_TABLE, PDMS_TABLE
 PDMS_COLUMNS = PDMS_TABLE
 EPDMS_COLUMNS = EPDMS_TABLE
 # The full model's rows (main table, seeds shared with the ablations) that a table compares with.
-REFERENCE = {"components": "ARTEMIS (full)", "routing": "learned routing (ARTEMIS)"}
+REFERENCE = {
+    "components": "ARTEMIS (full)",
+    "routing": "learned routing (ARTEMIS)",
+    "scale": "ARTEMIS (5 private experts, top-2, 2 refinement layers)",
+    "data": "ARTEMIS (240 training logs, 1,800 steps)",
+}
 TITLES = {
     "main": "Main table (paper Tables I–II)",
     "components": "Components (paper Table III)",
     "routing": "Routing (paper Table IV)",
     "experts": "Each private expert forced alone, no retraining (paper Table V)",
+    "scale": "Experts, top-k and refinement depth (paper Tables VI–VII), seed 0",
+    "data": "More training data against more steps, seed 0",
 }
 
 
