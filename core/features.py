@@ -203,17 +203,15 @@ def stitch_cameras(images: Mapping[str, np.ndarray], cfg: CameraConfig) -> np.nd
 
 
 def _bin_index(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Bin of each value as ``np.histogramdd`` assigns it (half-open bins, the last closed);
-    -1 outside. Arithmetic guess, then a one-step correction against the exact edges."""
+    """Bin of each value in ``[edges[0], edges[-1]]`` as ``np.histogramdd`` assigns it
+    (half-open bins, the last closed). Arithmetic guess, then a one-step correction against
+    the exact edges."""
     n = len(edges) - 1
-    idx = np.floor((values - edges[0]) * (n / (edges[-1] - edges[0])))
-    idx = np.clip(np.nan_to_num(idx, nan=-1.0), -1, n).astype(np.int64)
-    look = np.clip(idx, 0, n - 1)
-    idx = np.where((idx >= 0) & (idx < n) & (values < edges[look]), idx - 1, idx)
-    look = np.clip(idx, 0, n - 1)
-    idx = np.where((idx >= 0) & (idx < n) & (values >= edges[look + 1]), idx + 1, idx)
+    idx = ((values - edges[0]) * (n / (edges[-1] - edges[0]))).astype(np.int64)
+    np.clip(idx, 0, n - 1, out=idx)
+    idx -= values < edges[idx]
+    idx += values >= edges[idx + 1]
     idx[values == edges[-1]] = n - 1
-    idx[(idx < 0) | (idx >= n) | (values < edges[0]) | (values > edges[-1])] = -1
     return idx
 
 
@@ -222,10 +220,11 @@ def _splat(
 ) -> np.ndarray:
     """``np.histogramdd(xy, bins=(x_edges, y_edges))``, clipped and normalised, via bincount."""
     nx, ny = len(x_edges) - 1, len(y_edges) - 1
-    ix = _bin_index(xy[:, 0], x_edges)
-    iy = _bin_index(xy[:, 1], y_edges)
-    keep = (ix >= 0) & (iy >= 0)
-    hist = np.bincount(ix[keep] * ny + iy[keep], minlength=nx * ny).reshape(nx, ny)
+    x, y = xy[:, 0], xy[:, 1]
+    keep = (x >= x_edges[0]) & (x <= x_edges[-1]) & (y >= y_edges[0]) & (y <= y_edges[-1])
+    x, y = x[keep], y[keep]
+    flat = _bin_index(x, x_edges) * ny + _bin_index(y, y_edges)
+    hist = np.bincount(flat, minlength=nx * ny).reshape(nx, ny)
     return np.minimum(hist, cfg.hist_max_per_pixel) / cfg.hist_max_per_pixel
 
 
@@ -245,13 +244,15 @@ def lidar_bev(points: np.ndarray, cfg: LidarConfig) -> np.ndarray:
     if pts.shape[0] > cfg.max_points:
         raise ValueError(f"{pts.shape[0]} LiDAR points exceed max_points {cfg.max_points}")
     xyz = pts[:, :3].astype(np.float64, copy=False)
-    xyz = xyz[xyz[:, 2] < cfg.max_height]
+    z = xyz[:, 2]
+    low = z < cfg.max_height
     x_edges = np.linspace(cfg.min_x, cfg.max_x, cfg.height + 1)
     y_edges = np.linspace(cfg.min_y, cfg.max_y, cfg.width + 1)
-    above = _splat(xyz[xyz[:, 2] > cfg.split_height, :2], x_edges, y_edges, cfg)
+    above = _splat(xyz[low & (z > cfg.split_height), :2], x_edges, y_edges, cfg)
     channels = [above]
     if cfg.use_ground_plane:
-        channels.insert(0, _splat(xyz[xyz[:, 2] <= cfg.split_height, :2], x_edges, y_edges, cfg))
+        below = xyz[low & (z <= cfg.split_height), :2]
+        channels.insert(0, _splat(below, x_edges, y_edges, cfg))
     return np.stack(channels).astype(np.float32)
 
 

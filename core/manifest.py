@@ -1,8 +1,10 @@
 """The bundle manifest: what ``artemis export`` writes and the service loads (docs/export.md).
 
-A bundle is a directory holding ``manifest.json`` plus the ONNX graphs it names: perception,
-the BEV keys/values, the step encoder and router, one graph per expert, the step head and the
-refinement (format 3, the sparse layout). The manifest is the single description of the
+A bundle is a directory holding ``manifest.json`` plus the ONNX graphs it names. Its
+``layout`` says which: ``sparse-moe`` (ARTEMIS) has perception, the BEV keys/values, the step
+encoder and router, one graph per expert, the step head and the refinement; ``transfuser``
+(the Transfuser-style baseline, ``planner.kind="transfuser"``) has perception and one
+``trajectory`` graph, and its one planning head is the layout's single expert. The manifest is the single description of the
 bundle: model config, preprocessing parameters, trajectory sampling, expert layout, every
 graph's file, sha256 and I/O signature, the precision of each graph group, the preferred
 execution provider per group and the provenance.
@@ -74,6 +76,26 @@ GRAPH_IO: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "step_head": STEP_HEAD_IO,
     "refinement": (REFINEMENT_INPUTS, REFINEMENT_OUTPUTS),
 }
+# The Transfuser-style layout: perception without the ARTEMIS planner's query buffer and the
+# refinement's semantic features, then one graph from the BEV tokens and the ego-status token
+# to all poses at once.
+Layout = Literal["sparse-moe", "transfuser"]
+TRANSFUSER_PERCEPTION_OUTPUTS: tuple[str, ...] = tuple(
+    name for name in PERCEPTION_OUTPUTS if name not in ("plan_queries", "semantic_features")
+)
+TRAJECTORY_IO: tuple[tuple[str, ...], tuple[str, ...]] = (
+    ("bev_tokens", "ego_query"),
+    ("trajectory",),
+)
+TRANSFUSER_GRAPH_IO: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "perception": (PERCEPTION_INPUTS, TRANSFUSER_PERCEPTION_OUTPUTS),
+    "trajectory": TRAJECTORY_IO,
+}
+LAYOUT_GRAPHS: dict[str, tuple[str, ...]] = {
+    "sparse-moe": GRAPH_NAMES,
+    "transfuser": tuple(TRANSFUSER_GRAPH_IO),
+}
+TRANSFUSER_EXPERT = "transfuser"
 # The precision / execution / thread groups of the graphs (see graph_group).
 GRAPH_GROUPS: tuple[str, ...] = ("perception", "decoder", "refinement")
 
@@ -86,8 +108,10 @@ def graph_group(graph: str) -> str:
     return "refinement" if graph == "refinement" else "decoder"
 
 
-def graph_io(graph: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """The I/O names of a fixed graph, or :data:`EXPERT_IO` for an expert graph."""
+def graph_io(graph: str, layout: Layout = "sparse-moe") -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The I/O names of a fixed graph of ``layout``, or :data:`EXPERT_IO` for an expert graph."""
+    if layout == "transfuser":
+        return TRANSFUSER_GRAPH_IO[graph]
     return GRAPH_IO.get(graph, EXPERT_IO)
 
 
@@ -153,18 +177,25 @@ class GraphSpec(_Strict):
 
 
 class Graphs(_Strict):
-    """The fixed graphs, and ``experts``: one graph per expert name (private, then shared)."""
+    """The fixed graphs of the layout (:data:`LAYOUT_GRAPHS`), and ``experts``: one graph per
+    expert name (private, then shared) in the sparse layout, none in the Transfuser one."""
 
     perception: GraphSpec
-    bev_kv: GraphSpec
-    step_encoder: GraphSpec
-    step_head: GraphSpec
-    refinement: GraphSpec
-    experts: dict[str, GraphSpec]
+    bev_kv: GraphSpec | None = None
+    step_encoder: GraphSpec | None = None
+    step_head: GraphSpec | None = None
+    refinement: GraphSpec | None = None
+    trajectory: GraphSpec | None = None
+    experts: dict[str, GraphSpec] = Field(default_factory=dict)
+
+    def fixed(self) -> tuple[str, ...]:
+        """The names of the fixed graphs present."""
+        names = (*GRAPH_NAMES, "trajectory")
+        return tuple(name for name in names if getattr(self, name) is not None)
 
     def items(self) -> list[tuple[str, GraphSpec]]:
         """Every graph: the fixed ones by role, then the experts by name."""
-        return [(name, getattr(self, name)) for name in GRAPH_NAMES] + list(self.experts.items())
+        return [(name, getattr(self, name)) for name in self.fixed()] + list(self.experts.items())
 
 
 class TrajectorySampling(_Strict):
@@ -277,6 +308,7 @@ class Manifest(_Strict):
     largest |onnxruntime − PyTorch| per output (and the top-k agreement) measured at export."""
 
     format: int = MANIFEST_FORMAT
+    layout: Layout = "sparse-moe"
     name: str = Field(min_length=1)
     version: str = Field(min_length=1)
     created: str = Field(min_length=1)
@@ -302,6 +334,19 @@ class Manifest(_Strict):
 
     @model_validator(mode="after")
     def _one_graph_per_expert(self) -> Manifest:
+        wanted, present = LAYOUT_GRAPHS[self.layout], self.graphs.fixed()
+        if set(wanted) != set(present):
+            raise ValueError(
+                f"graphs of the {self.layout} layout must be {list(wanted)}; missing "
+                f"{sorted(set(wanted) - set(present))}, unknown {sorted(set(present) - set(wanted))}"
+            )
+        if self.layout == "transfuser":
+            if self.experts.all_names != (TRANSFUSER_EXPERT,) or self.graphs.experts:
+                raise ValueError(
+                    f"the transfuser layout has the one expert {TRANSFUSER_EXPERT!r} (its "
+                    "trajectory graph) and no expert graphs"
+                )
+            return self
         expected, actual = set(self.experts.all_names), set(self.graphs.experts)
         if expected != actual:
             raise ValueError(

@@ -28,7 +28,7 @@ from artemis.core.manifest import (
     PrecisionSpec,
     Provenance,
 )
-from artemis.export.bundle import git_commit, write_manifest
+from artemis.export.bundle import bundle_layout_of, git_commit, write_manifest
 from artemis.export.onnx_export import (
     ATTENTION_OPSET,
     DEFAULT_OPSET,
@@ -203,11 +203,17 @@ def reduce_perception_precision(
 def reduce_decoder_precision(
     work: Path, config: ArtemisConfig, options: ExportOptions, precision: PrecisionSpec
 ) -> PrecisionSpec:
-    """Replace every expert graph in ``work`` by its int8 variant when asked."""
+    """Replace every expert graph in ``work`` (the Transfuser-style ``trajectory`` graph) by
+    its int8 variant when asked."""
     if options.decoder_precision == "fp32":
         return precision
     planner = config.planner
-    for name in expert_names(planner.num_private_experts, planner.num_shared_experts):
+    names = (
+        ("trajectory",)
+        if bundle_layout_of(config) == "transfuser"
+        else expert_names(planner.num_private_experts, planner.num_shared_experts)
+    )
+    for name in names:
         fp32 = work / f"{name}.fp32.onnx"
         (work / f"{name}.onnx").rename(fp32)
         quantize_decoder_int8(fp32, work / f"{name}.onnx")

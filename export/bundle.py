@@ -11,13 +11,15 @@ from typing import Any
 import onnx
 
 from artemis.core.manifest import (
-    GRAPH_NAMES,
+    LAYOUT_GRAPHS,
     MANIFEST_FILE,
+    TRANSFUSER_EXPERT,
     BundleError,
     ExecutionPlan,
     ExpertLayout,
     Graphs,
     GraphSpec,
+    Layout,
     Manifest,
     PrecisionSpec,
     Provenance,
@@ -70,8 +72,24 @@ def git_commit(root: Path = REPO_ROOT) -> str | None:
     return f"{commit}-dirty" if dirty else commit
 
 
+def bundle_layout_of(config: ArtemisConfig) -> Layout:
+    """The bundle layout a model config exports to."""
+    return "transfuser" if config.planner.kind == "transfuser" else "sparse-moe"
+
+
 def expert_layout(config: ArtemisConfig, command_to_expert: Mapping[str, int]) -> ExpertLayout:
+    """The routed experts; the Transfuser-style baseline's one planning head is its single,
+    always chosen expert (as :class:`TransfuserPlanner` reports it: top-1, index 0)."""
     planner = config.planner
+    if bundle_layout_of(config) == "transfuser":
+        return ExpertLayout(
+            names=(TRANSFUSER_EXPERT,),
+            shared_names=(),
+            num_private=1,
+            num_shared=0,
+            top_k=1,
+            command_to_expert=dict.fromkeys(command_to_expert, 0),
+        )
     names = expert_names(planner.num_private_experts, planner.num_shared_experts)
     return ExpertLayout(
         names=names[: planner.num_private_experts],
@@ -97,6 +115,8 @@ def write_manifest(
 ) -> Manifest:
     """Describe the graphs already in ``bundle_dir`` and write ``manifest.json`` beside them."""
     layout = expert_layout(config, command_to_expert)
+    bundle_layout = bundle_layout_of(config)
+    expert_graphs = layout.all_names if bundle_layout == "sparse-moe" else ()
 
     def spec(graph: str) -> GraphSpec:
         path = bundle_dir / f"{graph}.onnx"
@@ -105,11 +125,12 @@ def write_manifest(
         return graph_spec(path)
 
     graphs = Graphs(
-        **{graph: spec(graph) for graph in GRAPH_NAMES},
-        experts={name: spec(name) for name in layout.all_names},
+        **{graph: spec(graph) for graph in LAYOUT_GRAPHS[bundle_layout]},
+        experts={name: spec(name) for name in expert_graphs},
     )
     trajectory = config.features.trajectory
     manifest = Manifest(
+        layout=bundle_layout,
         name=name,
         version=version,
         created=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),

@@ -1,5 +1,6 @@
 """``artemis export``: checkpoint → ONNX bundle (perception, BEV keys/values, step encoder,
-one graph per expert, step head, refinement, manifest)."""
+one graph per expert, step head, refinement, manifest; for a Transfuser-style checkpoint,
+perception and its trajectory graph)."""
 
 from __future__ import annotations
 

@@ -21,6 +21,11 @@ computation is the trained one (no re-implementation):
 * ``refinement.onnx``: (trajectory, semantic_features, agent_queries, ego_query) → refined
   trajectory (:meth:`TrajectoryRefinement.refine`).
 
+The Transfuser-style baseline (``planner.kind="transfuser"``) exports the ``transfuser``
+layout: ``perception.onnx`` without ``plan_queries`` and ``semantic_features`` (its ego query
+is the status token), and ``trajectory.onnx``: (bev_tokens, ego_query) → all poses at once
+(:meth:`TransfuserPlanner.poses`).
+
 Every graph has a symbolic ``batch`` dimension (and the decoder graphs a symbolic number of
 context rows) and passes ``onnx.checker`` with ``full_check=True``.
 
@@ -46,10 +51,11 @@ from typing import Any
 import onnx
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from artemis.core.config import STATUS_DIM
-from artemis.core.manifest import ExecutionPlan, graph_group, graph_io
-from artemis.model.attention import unpack_attention
+from artemis.core.manifest import ExecutionPlan, Layout, graph_group, graph_io
+from artemis.model.attention import key_value_projection, unpack_attention
 from artemis.model.planner import CONTEXT_PREFIX
 
 DEFAULT_OPSET = 18
@@ -89,6 +95,37 @@ class PerceptionGraph(nn.Module):
         )
 
 
+class TransfuserPerceptionGraph(nn.Module):
+    """Perception of the Transfuser-style layout: the ego query is the status token."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.perception = model.perception
+        self.planner = model.planner
+
+    def forward(self, camera: Tensor, lidar: Tensor, status: Tensor) -> tuple[Tensor, ...]:
+        out = self.perception(camera, lidar)
+        return (
+            out.bev_tokens,
+            self.planner.encode_ego(status),
+            out.bev_semantic,
+            out.agent_states,
+            out.agent_logits,
+            out.agent_queries,
+        )
+
+
+class TrajectoryGraph(nn.Module):
+    """The Transfuser-style planner: one decoded query → all poses."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.planner = model.planner
+
+    def forward(self, bev_tokens: Tensor, ego_query: Tensor) -> Tensor:
+        return self.planner.poses(bev_tokens, ego_query)[0]
+
+
 class RefinementGraph(nn.Module):
     def __init__(self, model: nn.Module) -> None:
         super().__init__()
@@ -105,14 +142,35 @@ class RefinementGraph(nn.Module):
 
 
 class BevKeyValuesGraph(nn.Module):
+    """Every expert layer's cross-attention keys and values of F_bev in one matrix product.
+
+    The key/value projections of all X experts × L layers are stacked into one [X·L·2D, D]
+    weight, so the graph is one GEMM (64 × 256 × 24,576 for the paper config) and a transpose
+    instead of X·L small products and a stack; the values are those of
+    :meth:`Expert.bev_key_values`, each layer's own projection.
+    """
+
     def __init__(self, model: nn.Module) -> None:
         super().__init__()
         moe = model.planner.moe
-        self.experts = nn.ModuleList([*moe.private, *moe.shared])
+        attentions = [layer.cross_attn for e in (*moe.private, *moe.shared) for layer in e.layers]
+        first = attentions[0]
+        self.shape = (
+            len(moe.private) + len(moe.shared),
+            len(moe.private[0].layers) if moe.private else len(moe.shared[0].layers),
+            2,
+            first.num_heads,
+            first.embed_dim // first.num_heads,
+        )
+        projections = [key_value_projection(attn) for attn in attentions]
+        with torch.no_grad():
+            self.register_buffer("weight", torch.cat([w for w, _ in projections]).clone())
+            self.register_buffer("bias", torch.cat([b for _, b in projections]).clone())
 
     def forward(self, bev_tokens: Tensor) -> tuple[Tensor, Tensor]:
-        pairs = [expert.bev_key_values(bev_tokens) for expert in self.experts]
-        return torch.stack([k for k, _ in pairs], dim=1), torch.stack([v for _, v in pairs], dim=1)
+        kv = F.linear(bev_tokens, self.weight, self.bias).unflatten(-1, self.shape)
+        kv = kv.permute(4, 0, 2, 3, 5, 1, 6)  # [2, B, X, L, H, N, D/H]
+        return kv[0], kv[1]
 
 
 class StepEncoderGraph(nn.Module):
@@ -155,13 +213,20 @@ def expert_names(num_private: int, num_shared: int) -> tuple[str, ...]:
     )
 
 
+def bundle_layout(model: nn.Module) -> Layout:
+    """``transfuser`` for the Transfuser-style baseline, else ``sparse-moe``."""
+    return "transfuser" if model.planner.config.kind == "transfuser" else "sparse-moe"
+
+
 def export_model(model: nn.Module) -> nn.Module:
-    """A deep copy in eval mode whose planner attention holds separate query and key/value
-    projections (:func:`artemis.model.attention.unpack_attention`): no weight is sliced at
-    run time, and an expert graph carries no BEV key/value weights."""
+    """A deep copy in eval mode whose ARTEMIS planner attention holds separate query and
+    key/value projections (:func:`artemis.model.attention.unpack_attention`): no weight is
+    sliced at run time, and an expert graph carries no BEV key/value weights. (The
+    Transfuser-style planner keeps torch's decoder layers as they are.)"""
     check_exportable(model)
     model = copy.deepcopy(model).eval()
-    unpack_attention(model.planner)
+    if bundle_layout(model) == "sparse-moe":
+        unpack_attention(model.planner)
     return model
 
 
@@ -169,12 +234,10 @@ def check_exportable(model: nn.Module) -> None:
     for part in ("perception", "planner", "refinement"):
         if not hasattr(model, part):
             raise ExportError(f"model has no {part!r} module; cannot build the bundle graphs")
+    if model.planner.config.kind == "transfuser":
+        return
     if model.planner.config.kind != "artemis":
-        raise ExportError(
-            f"planner.kind={model.planner.config.kind!r}: the sparse bundle layout holds the "
-            "ARTEMIS planner only (the Transfuser-style baseline is scored with "
-            "`artemis eval --checkpoint`)"
-        )
+        raise ExportError(f"planner.kind={model.planner.config.kind!r} has no bundle layout")
     if model.refinement is None:
         raise ExportError(
             "refinement.enabled=False: the bundle needs a refinement graph; export a model "
@@ -203,6 +266,10 @@ def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> dict[str, tu
     lidar = torch.rand(batch, *model.perception.lidar_shape, generator=generator)
     status = torch.zeros(batch, STATUS_DIM)
     status[:, 1] = 1.0
+    if bundle_layout(model) == "transfuser":
+        with torch.no_grad():
+            bev_tokens, ego_query, *_ = TransfuserPerceptionGraph(model)(camera, lidar, status)
+        return {"perception": (camera, lidar, status), "trajectory": (bev_tokens, ego_query)}
     with torch.no_grad():
         perceived = PerceptionGraph(model)(camera, lidar, status)
         bev_tokens, ego_query, plan_queries, _, _, _, agent_queries, semantic = perceived
@@ -271,11 +338,12 @@ def export_graph(
     path: Path,
     opset: int = DEFAULT_OPSET,
     num_steps: int = 8,
+    layout: Layout = "sparse-moe",
 ) -> onnx.ModelProto:
     """Export ``module`` as ``path`` with the I/O names of :func:`graph_io` and check it."""
     if opset < MIN_OPSET:
         raise ExportError(f"opset {opset} is below the supported minimum {MIN_OPSET}")
-    input_names, output_names = graph_io(graph)
+    input_names, output_names = graph_io(graph, layout)
     dynamic = _dynamic_shapes(graph, input_names, args, num_steps)
     try:
         with _quiet_exporter(), torch.no_grad():
@@ -302,6 +370,11 @@ def export_graph(
 
 def graph_wrappers(model: nn.Module) -> dict[str, nn.Module]:
     """Graph name → the module it is exported from (see the module docstring)."""
+    if bundle_layout(model) == "transfuser":
+        return {
+            "perception": TransfuserPerceptionGraph(model),
+            "trajectory": TrajectoryGraph(model),
+        }
     wrappers: dict[str, nn.Module] = {
         "perception": PerceptionGraph(model),
         "bev_kv": BevKeyValuesGraph(model),
@@ -342,10 +415,11 @@ def export_graphs(
     out_dir.mkdir(parents=True, exist_ok=True)
     steps = model.planner.config.num_steps
     execution = execution or ExecutionPlan()
+    layout = bundle_layout(model)
     paths: dict[str, Path] = {}
     for graph, wrapper in graph_wrappers(model).items():
         path = out_dir / f"{graph}.onnx"
         at_opset = graph_opset(graph, execution, opset, attention_opset)
-        export_graph(wrapper.eval(), examples[graph], graph, path, at_opset, steps)
+        export_graph(wrapper.eval(), examples[graph], graph, path, at_opset, steps, layout)
         paths[graph] = path
     return paths

@@ -92,8 +92,11 @@ def calm_gaussian_head(model: nn.Module) -> nn.Module:
     means plans hundreds of metres long and σ of tens of metres, where the sampled and refined
     plans become chaotic and no two float pipelines agree to 1e-4 m. A trained checkpoint is
     well inside that range (the shipped demo bundle's export parity is ~5e-6 m). For
-    random-weight models only (tests, benchmarks).
+    random-weight models only (tests, benchmarks). The Transfuser-style planner has no
+    Gaussian head and is returned as it is.
     """
+    if model.planner.config.kind == "transfuser":
+        return model
     head = model.planner.head
     with torch.no_grad():
         head.out.weight[:2] /= head.scale[:2, None]

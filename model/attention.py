@@ -71,11 +71,22 @@ def _project_query(attn: Attention, query: Tensor) -> Tensor:
     return F.linear(query, attn.in_proj_weight[:dim], attn.in_proj_bias[:dim])
 
 
+def key_value_projection(attn: Attention) -> tuple[Tensor, Tensor]:
+    """The key/value projection of ``attn``: weight [2D, D] (keys' rows, then values') and
+    bias [2D]."""
+    if isinstance(attn, ProjectedAttention):
+        weight, bias = attn.key_value.weight, attn.key_value.bias
+    else:
+        dim = attn.embed_dim
+        weight = attn.in_proj_weight[dim:]
+        bias = None if attn.in_proj_bias is None else attn.in_proj_bias[dim:]
+    return weight, torch.zeros(weight.shape[0], dtype=weight.dtype) if bias is None else bias
+
+
 def _project_key_value(attn: Attention, memory: Tensor) -> Tensor:
     if isinstance(attn, ProjectedAttention):
         return attn.key_value(memory)
-    dim = attn.embed_dim
-    return F.linear(memory, attn.in_proj_weight[dim:], attn.in_proj_bias[dim:])
+    return F.linear(memory, *key_value_projection(attn))
 
 
 def key_values(attn: Attention, memory: Tensor) -> tuple[Tensor, Tensor]:

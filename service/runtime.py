@@ -15,6 +15,11 @@ it (batch reallocation: a routed row needs its top-k experts, a forced row one, 
 experts every row), then the head once; the experts attend to BEV keys and values computed
 once per plan. The refinement is a single call over all runs: proposals and samples are
 refined trajectories, exactly as the PyTorch model refines them.
+
+A ``transfuser`` bundle (the Transfuser-style baseline) plans with perception and its one
+``trajectory`` graph. It is deterministic and has one planning head, which it reports as
+its one always-chosen expert (router weight 1 at every step), σ as ones, its single proposal
+and every sample as that same trajectory: what the PyTorch baseline returns.
 """
 
 from __future__ import annotations
@@ -32,10 +37,10 @@ import onnxruntime as ort
 from artemis.core.config import DRIVING_COMMANDS, STATUS_DIM, FeatureConfig
 from artemis.core.manifest import (
     GRAPH_GROUPS,
-    PERCEPTION_OUTPUTS,
     BundleError,
     ExecutionPlan,
     GraphSpec,
+    Layout,
     Manifest,
     bundle_digest,
     graph_group,
@@ -115,9 +120,11 @@ def session_options(
     return options
 
 
-def _check_session(name: str, session: ort.InferenceSession, spec: GraphSpec) -> None:
+def _check_session(
+    name: str, session: ort.InferenceSession, spec: GraphSpec, layout: Layout
+) -> None:
     """The graph file, the manifest and this runtime must agree on every input/output name."""
-    expected_in, expected_out = graph_io(name)
+    expected_in, expected_out = graph_io(name, layout)
     actual_in = tuple(i.name for i in session.get_inputs())
     actual_out = tuple(o.name for o in session.get_outputs())
     declared_in = tuple(s.name for s in spec.inputs)
@@ -202,6 +209,7 @@ class PlannerRuntime:
         self.bundle_dir = Path(bundle_dir)
         self.manifest: Manifest = load_bundle_manifest(self.bundle_dir, verify=verify)
         self.digest = bundle_digest(self.bundle_dir)
+        self.layout: Layout = self.manifest.layout
         self.feature_config = FeatureConfig.from_dict(self.manifest.preprocessing)
         self.execution: dict[str, Resolved] = resolve_execution(
             plan or self.manifest.execution, provider, precision
@@ -259,12 +267,12 @@ class PlannerRuntime:
                     )
                 except Exception as cpu_exc:
                     raise BundleError(f"onnxruntime cannot load {spec.file}: {cpu_exc}") from exc
-            _check_session(name, session, spec)
+            _check_session(name, session, spec, self.layout)
             sessions[name] = session
         self.sessions = sessions
         names = self.manifest.experts
         # private experts in router order, then the shared ones: the BEV keys' expert axis
-        self.expert_sessions = [sessions[n] for n in names.all_names]
+        self.expert_sessions = [sessions[n] for n in names.all_names if n in sessions]
 
     @property
     def intra_op_threads(self) -> int | None:
@@ -280,7 +288,7 @@ class PlannerRuntime:
         """What really runs: provider and precision per graph group (with the reason of any
         fallback), the sessions' providers, threads and spinning."""
         return {
-            "layout": "sparse-moe",
+            "layout": self.layout,
             "execution": {group: r.describe() for group, r in self.execution.items()},
             "session_providers": self.providers_in_use(),
             "graph_fallbacks": dict(self.graph_fallbacks),
@@ -305,7 +313,8 @@ class PlannerRuntime:
             for _ in range(plans):
                 result = self.warmup(proposals=False)
                 for group, names in GROUP_STAGES.items():
-                    best[group] = min(best[group], sum(result.timings_ms[n] for n in names))
+                    stage = sum(result.timings_ms.get(n, 0.0) for n in names)
+                    best[group] = min(best[group], stage)
             for group in GRAPH_GROUPS:
                 timings[group][threads] = best[group]
         self.load_sessions({g: min(t, key=t.get) for g, t in timings.items()})
@@ -397,7 +406,7 @@ class PlannerRuntime:
         outputs = self.sessions["perception"].run(
             None, {"camera": camera, "lidar": lidar, "status": status}
         )
-        return dict(zip(PERCEPTION_OUTPUTS, outputs, strict=True))
+        return dict(zip(graph_io("perception", self.layout)[1], outputs, strict=True))
 
     def bev_key_values(self, bev_tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every expert layer's cross-attention keys and values, [B, X, layers, H, N, D/H]
@@ -531,6 +540,8 @@ class PlannerRuntime:
                 np.random.default_rng(seed), samples, self.num_steps, batch
             )
         noise = noise.reshape(self.num_steps, runs * batch, POSE_DIM)
+        if self.layout == "transfuser":
+            return self._plan_transfuser(camera, lidar, status, proposals, samples, start)
 
         t0 = time.perf_counter()
         perception = self.perceive(camera, lidar, status)
@@ -566,6 +577,40 @@ class PlannerRuntime:
             expert_rows=dict(
                 zip(self.manifest.experts.all_names, decoded["expert_rows"].tolist(), strict=True)
             ),
+        )
+
+    def _plan_transfuser(
+        self,
+        camera: np.ndarray,
+        lidar: np.ndarray,
+        status: np.ndarray,
+        proposals: bool,
+        samples: int,
+        start: float,
+    ) -> PlanResult:
+        """Perception, then all poses at once (see the module docstring)."""
+        t0 = time.perf_counter()
+        perception = self.perceive(camera, lidar, status)
+        t1 = time.perf_counter()
+        feeds = {"bev_tokens": perception["bev_tokens"], "ego_query": perception["ego_query"]}
+        trajectory = self.sessions["trajectory"].run(None, feeds)[0]
+        t2 = time.perf_counter()
+        batch, steps = trajectory.shape[:2]
+        return PlanResult(
+            trajectory=trajectory,
+            initial_trajectory=trajectory,
+            sigma=np.ones_like(trajectory),
+            router_weights=np.ones((batch, steps, 1), dtype=np.float32),
+            topk_indices=np.zeros((batch, steps, 1), dtype=np.int64),
+            proposals=trajectory[:, None] if proposals else None,
+            samples=np.repeat(trajectory[:, None], samples, axis=1) if samples else None,
+            perception={k: perception[k] for k in PERCEIVED},
+            timings_ms={
+                "perception": (t1 - t0) * 1e3,
+                "decoder": (t2 - t1) * 1e3,
+                "total": (t2 - start) * 1e3,
+            },
+            expert_rows={self.manifest.experts.names[0]: batch},
         )
 
     def warmup(self, runs: int = 1, proposals: bool = True) -> PlanResult:

@@ -117,7 +117,7 @@ def test_invalid_json_is_reported(bundle: Path) -> None:
 @pytest.mark.parametrize(
     ("change", "field"),
     [
-        (lambda d: d["graphs"].pop("refinement"), r"graphs\.refinement: Field required"),
+        (lambda d: d["graphs"].pop("refinement"), r"sparse-moe layout .* missing \[.refinement.\]"),
         (lambda d: d["graphs"]["perception"].update(sha256="xyz"), r"graphs\.perception\.sha256"),
         (lambda d: d["trajectory"].update(num_poses=0), r"trajectory\.num_poses"),
         (lambda d: d["precision"].update(perception="fp8"), r"precision\.perception"),

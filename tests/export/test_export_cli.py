@@ -110,21 +110,22 @@ def _holds(prints: set[tuple], name: str, array: np.ndarray) -> bool:
 
 def test_each_expert_graph_holds_its_own_expert(demo_bundle: Path, demo_model) -> None:
     """Sparse layout: every parameter of expert i is in expert_i.onnx (the cross-attention
-    key/value projections in bev_kv.onnx instead), and no other expert's graph has it."""
+    key/value projections in bev_kv.onnx instead, stacked into one weight and one bias in
+    expert-then-layer order), and no other expert's graph has it."""
     moe = demo_model.planner.moe
     experts = dict(zip(EXPERT_GRAPHS, [*moe.private, *moe.shared], strict=True))
     prints = {g: _fingerprints(onnx.load(str(demo_bundle / f"{g}.onnx"))) for g in EXPERT_GRAPHS}
     kv_prints = _fingerprints(onnx.load(str(demo_bundle / "bev_kv.onnx")))
     missing, shared = [], []
+    stacked: dict[str, list[np.ndarray]] = {"in_proj_weight": [], "in_proj_bias": []}
     for graph, expert in experts.items():
         for name, param in expert.named_parameters():
             array = param.detach().numpy()
             if "cross_attn.in_proj" in name:
                 d = array.shape[0] // 3
+                stacked[name.rsplit(".", 1)[1]].append(array[d:])
                 if not _holds(prints[graph], name, array[:d]):
                     missing.append(f"{graph}: {name} (query part)")
-                if not _holds(kv_prints, name, array[d:]):
-                    missing.append(f"bev_kv: {graph}.{name} (key/value part)")
                 if _holds(prints[graph], name, array[d:]):
                     shared.append(f"{graph} carries {name}'s key/value part (bev_kv's job)")
                 continue
@@ -133,6 +134,9 @@ def test_each_expert_graph_holds_its_own_expert(demo_bundle: Path, demo_model) -
             if name.endswith("weight") and array.ndim == 2:
                 others = [g for g in EXPERT_GRAPHS if g != graph and _holds(prints[g], name, array)]
                 shared += [f"{graph}.{name} also in {others}"] if others else []
+    for name, parts in stacked.items():
+        if not _holds(kv_prints, "stacked", np.concatenate(parts)):
+            missing.append(f"bev_kv: the stacked key/value {name} of every expert layer")
     assert not missing, f"expert weights absent from their graphs: {missing}"
     assert not shared, shared
 

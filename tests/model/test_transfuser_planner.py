@@ -4,7 +4,6 @@ through the same code (shapes, loss, training CLI, checkpoint, evaluation)."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 
 from artemis.model import train as train_cli
@@ -85,8 +84,10 @@ def test_it_trains_and_reloads_through_the_cli(tmp_path) -> None:
     assert config == CONFIG and isinstance(model.planner, TransfuserPlanner)
 
 
-def test_the_bundle_exporter_names_what_it_cannot_export() -> None:
-    from artemis.export.onnx_export import ExportError, check_exportable
+def test_the_bundle_exporter_picks_the_transfuser_layout() -> None:
+    from artemis.export.onnx_export import bundle_layout, check_exportable, graph_wrappers
 
-    with pytest.raises(ExportError, match=r"planner\.kind='transfuser'"):
-        check_exportable(ArtemisModel(CONFIG))
+    model = ArtemisModel(CONFIG)
+    check_exportable(model)
+    assert bundle_layout(model) == "transfuser"
+    assert list(graph_wrappers(model)) == ["perception", "trajectory"]
