@@ -4,10 +4,10 @@ A bundle is a directory holding ``manifest.json`` plus the ONNX graphs it names.
 ``layout`` says which: ``sparse-moe`` (ARTEMIS) has perception, the BEV keys/values, the step
 encoder and router, one graph per expert, the step head and the refinement; ``transfuser``
 (the Transfuser-style baseline, ``planner.kind="transfuser"``) has perception and one
-``trajectory`` graph, and its one planning head is the layout's single expert. The manifest is the single description of the
-bundle: model config, preprocessing parameters, trajectory sampling, expert layout, every
-graph's file, sha256 and I/O signature, the precision of each graph group, the preferred
-execution provider per group and the provenance.
+``trajectory`` graph, and its one planning head is the layout's single expert. The manifest
+is the single description of the bundle: model config, preprocessing parameters, trajectory
+sampling, expert layout, every graph's file, sha256 and I/O signature, the precision of each
+graph group, the preferred execution provider per group and the provenance.
 
 Torch- and onnx-free on purpose: the service imports it. :func:`load_bundle_manifest` is the one
 gate; every problem surfaces as a :class:`BundleError` whose message names the file or field.
