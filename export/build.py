@@ -39,6 +39,7 @@ from artemis.export.onnx_export import (
 from artemis.export.parity import FP32_TOLERANCE_M, ParityReport, check_parity, random_inputs
 from artemis.export.quantize import (
     DECODER_INT8_METHOD,
+    TRAJECTORY_INT8_METHOD,
     Features,
     QuantizationConfig,
     cache_calibration,
@@ -208,9 +209,10 @@ def reduce_decoder_precision(
     if options.decoder_precision == "fp32":
         return precision
     planner = config.planner
+    transfuser = bundle_layout_of(config) == "transfuser"
     names = (
         ("trajectory",)
-        if bundle_layout_of(config) == "transfuser"
+        if transfuser
         else expert_names(planner.num_private_experts, planner.num_shared_experts)
     )
     for name in names:
@@ -218,7 +220,8 @@ def reduce_decoder_precision(
         (work / f"{name}.onnx").rename(fp32)
         quantize_decoder_int8(fp32, work / f"{name}.onnx")
         fp32.unlink()
-    method = "; ".join(m for m in (precision.method, DECODER_INT8_METHOD) if m)
+    decoder_method = TRAJECTORY_INT8_METHOD if transfuser else DECODER_INT8_METHOD
+    method = "; ".join(m for m in (precision.method, decoder_method) if m)
     return precision.model_copy(update={"decoder": "int8", "method": method})
 
 

@@ -183,6 +183,10 @@ DECODER_INT8_METHOD = (
     "onnxruntime dynamic quantization of every expert graph's MatMul weights (int8, "
     "per-channel; activations quantized per call), the other graphs fp32"
 )
+TRAJECTORY_INT8_METHOD = (
+    "onnxruntime dynamic quantization of the trajectory graph's MatMul weights (int8, "
+    "per-channel; activations quantized per call), perception fp32"
+)
 
 
 def quantize_decoder_int8(source: Path, target: Path) -> None:

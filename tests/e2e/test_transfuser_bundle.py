@@ -86,3 +86,15 @@ def test_the_service_serves_it(server, scene_dir: Path, bundle: Path) -> None:
     assert experts["layout"]["names"] == [TRANSFUSER_EXPERT]
     assert experts["routing"]["overall"]["experts"][0]["activation_share"] == 1.0
     assert server.get("/model").json()["layout"] == "transfuser"
+
+
+def test_the_int8_decoder_quantizes_the_trajectory_graph(
+    model: ArtemisModel, bundle: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "int8"
+    result = export_bundle(model, out, ExportOptions(decoder_precision="int8"))
+    assert result.manifest.precision.decoder == "int8"
+    assert "trajectory graph" in result.manifest.precision.method
+    assert result.parity.max_abs["trajectory"] < 1.0  # random weights: plans tens of metres long
+    int8, fp32 = ((b / "trajectory.onnx").stat().st_size for b in (out, bundle))
+    assert int8 < 0.7 * fp32, (int8, fp32)
