@@ -340,19 +340,22 @@ class PlannerRuntime:
         )
 
     def tune_expert_parallelism(
-        self, candidates: Sequence[int], plans: int = 3
+        self, candidates: Sequence[int], plans: int = 5
     ) -> dict[int, float]:
         """Keep the candidate expert parallelism whose decoder stage of a routed plan is
-        fastest (best of ``plans``); returns candidate → best decoder time in ms. On a
-        quiet multi-core machine the blocks of a step gain from running at once (each graph
-        is too small to use a second core by itself); on a busy one they may not."""
-        timings: dict[int, float] = {}
-        for parallelism in dict.fromkeys(candidates):
+        fastest (median of ``plans``, the candidates taking turns so that a drift of the
+        machine hits them alike); returns candidate → median decoder time in ms. On a quiet
+        multi-core machine the blocks of a step gain from running at once (each graph is
+        too small to use a second core by itself); on a busy one they may not."""
+        samples: dict[int, list[float]] = {p: [] for p in dict.fromkeys(candidates)}
+        for parallelism in samples:
             self.set_expert_parallelism(parallelism)
             self.warmup(proposals=False)
-            timings[parallelism] = min(
-                self.warmup(proposals=False).timings_ms["decoder"] for _ in range(plans)
-            )
+        for _ in range(plans):
+            for parallelism, times in samples.items():
+                self.set_expert_parallelism(parallelism)
+                times.append(self.warmup(proposals=False).timings_ms["decoder"])
+        timings = {p: float(np.median(times)) for p, times in samples.items()}
         self.set_expert_parallelism(min(timings, key=timings.get))
         return timings
 
