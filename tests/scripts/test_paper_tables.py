@@ -3,6 +3,7 @@ the per-row JSON with its commands, resuming, and the report."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -12,7 +13,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "paper_tables.py"
-ROWS = ("main-artemis-s0", "main-transfuser-s0", "main-constant-velocity", "experts-forced-2")
+ROWS = (
+    "main-artemis-s0",
+    "main-transfuser-s0",
+    "main-constant-velocity",
+    "experts-forced-2",
+    "data-480-logs-s0",
+)
 pytestmark = pytest.mark.slow
 
 
@@ -44,6 +51,14 @@ def test_rows_train_score_resume_and_report(tmp_path: Path) -> None:
     transfuser = json.loads((results / "main-transfuser-s0.json").read_text())
     assert transfuser["preset"] == "demo-transfuser"
 
+    more_data = json.loads((results / "data-480-logs-s0.json").read_text())
+    assert (
+        more_data["train_split"] == "train-large"
+        and "--split train-large" in more_data["commands"][0]
+    )
+    assert set(more_data["splits"]) == {"train-large", "val", "test"}
+    assert (work / "data" / "navsim_logs" / "train-large").is_dir()
+
     again = _tables(work, results, "run", "--rows", *ROWS)
     assert all(f"{key}: done" in again for key in ROWS)
 
@@ -54,3 +69,19 @@ def test_rows_train_score_resume_and_report(tmp_path: Path) -> None:
     assert "expert_2 alone" in report and "Router entropy per step" in report
     assert (results / "main.png").read_bytes()[:4] == b"\x89PNG"
     assert (results / "proposals.png").is_file()
+
+
+def test_the_steps_row_doubles_both_stages() -> None:
+    spec = importlib.util.spec_from_file_location("paper_tables", SCRIPT)
+    tables = importlib.util.module_from_spec(spec)
+    sys.modules["paper_tables"] = tables  # its dataclasses look their module up
+    try:
+        spec.loader.exec_module(tables)
+    finally:
+        del sys.modules["paper_tables"]
+    base, doubled = (
+        tables.ROWS["main-artemis-s0"].schedule,
+        tables.ROWS["data-2x-steps-s0"].schedule,
+    )
+    assert doubled == {**base, "steps-perception": 600, "steps-e2e": 3000}
+    assert tables.ROWS["scale-top-1-s0"].changes == {"planner.top_k": 1}
