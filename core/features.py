@@ -102,17 +102,14 @@ def reduce_pixels(image: np.ndarray, reduction: int) -> np.ndarray:
     if reduction <= 1:
         return image
     height, width = image.shape[:2]
-    rows, cols = -(-height // reduction), -(-width // reduction)
+    row_starts, col_starts = np.arange(0, height, reduction), np.arange(0, width, reduction)
     sums = np.add.reduceat(
-        np.add.reduceat(image.astype(np.float32), np.arange(0, height, reduction), axis=0),
-        np.arange(0, width, reduction),
-        axis=1,
+        np.add.reduceat(image.astype(np.float32), row_starts, axis=0), col_starts, axis=1
     )
     counts = np.outer(
-        np.diff(np.append(np.arange(0, height, reduction), height)),
-        np.diff(np.append(np.arange(0, width, reduction), width)),
+        np.diff(np.append(row_starts, height)), np.diff(np.append(col_starts, width))
     )[:, :, None]
-    return np.round(sums / counts).astype(np.uint8).reshape(rows, cols, -1)
+    return np.round(sums / counts).astype(np.uint8)
 
 
 def camera_array(image: Image.Image, cfg: CameraConfig, reduction: int | None = None) -> np.ndarray:

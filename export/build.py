@@ -28,11 +28,12 @@ from artemis.core.manifest import (
     PrecisionSpec,
     Provenance,
 )
-from artemis.export.bundle import bundle_layout_of, git_commit, write_manifest
+from artemis.export.bundle import git_commit, write_manifest
 from artemis.export.onnx_export import (
     ATTENTION_OPSET,
     DEFAULT_OPSET,
     ExportError,
+    bundle_layout,
     expert_names,
     export_graphs,
 )
@@ -209,7 +210,7 @@ def reduce_decoder_precision(
     if options.decoder_precision == "fp32":
         return precision
     planner = config.planner
-    transfuser = bundle_layout_of(config) == "transfuser"
+    transfuser = bundle_layout(config.planner) == "transfuser"
     names = (
         ("trajectory",)
         if transfuser

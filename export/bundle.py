@@ -19,7 +19,6 @@ from artemis.core.manifest import (
     ExpertLayout,
     Graphs,
     GraphSpec,
-    Layout,
     Manifest,
     PrecisionSpec,
     Provenance,
@@ -27,7 +26,7 @@ from artemis.core.manifest import (
     TrajectorySampling,
     sha256_file,
 )
-from artemis.export.onnx_export import expert_names
+from artemis.export.onnx_export import bundle_layout, expert_names
 from artemis.model.config import ArtemisConfig
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -72,16 +71,11 @@ def git_commit(root: Path = REPO_ROOT) -> str | None:
     return f"{commit}-dirty" if dirty else commit
 
 
-def bundle_layout_of(config: ArtemisConfig) -> Layout:
-    """The bundle layout a model config exports to."""
-    return "transfuser" if config.planner.kind == "transfuser" else "sparse-moe"
-
-
 def expert_layout(config: ArtemisConfig, command_to_expert: Mapping[str, int]) -> ExpertLayout:
     """The routed experts; the Transfuser-style baseline's one planning head is its single,
     always chosen expert (as :class:`TransfuserPlanner` reports it: top-1, index 0)."""
     planner = config.planner
-    if bundle_layout_of(config) == "transfuser":
+    if bundle_layout(config.planner) == "transfuser":
         return ExpertLayout(
             names=(TRANSFUSER_EXPERT,),
             shared_names=(),
@@ -115,8 +109,8 @@ def write_manifest(
 ) -> Manifest:
     """Describe the graphs already in ``bundle_dir`` and write ``manifest.json`` beside them."""
     layout = expert_layout(config, command_to_expert)
-    bundle_layout = bundle_layout_of(config)
-    expert_graphs = layout.all_names if bundle_layout == "sparse-moe" else ()
+    graph_layout = bundle_layout(config.planner)
+    expert_graphs = layout.all_names if graph_layout == "sparse-moe" else ()
 
     def spec(graph: str) -> GraphSpec:
         path = bundle_dir / f"{graph}.onnx"
@@ -125,12 +119,12 @@ def write_manifest(
         return graph_spec(path)
 
     graphs = Graphs(
-        **{graph: spec(graph) for graph in LAYOUT_GRAPHS[bundle_layout]},
+        **{graph: spec(graph) for graph in LAYOUT_GRAPHS[graph_layout]},
         experts={name: spec(name) for name in expert_graphs},
     )
     trajectory = config.features.trajectory
     manifest = Manifest(
-        layout=bundle_layout,
+        layout=graph_layout,
         name=name,
         version=version,
         created=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),

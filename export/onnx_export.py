@@ -56,6 +56,7 @@ from torch.nn import functional as F
 from artemis.core.config import STATUS_DIM
 from artemis.core.manifest import ExecutionPlan, Layout, graph_group, graph_io
 from artemis.model.attention import key_value_projection, unpack_attention
+from artemis.model.config import PlannerConfig
 from artemis.model.planner import CONTEXT_PREFIX
 
 DEFAULT_OPSET = 18
@@ -213,9 +214,10 @@ def expert_names(num_private: int, num_shared: int) -> tuple[str, ...]:
     )
 
 
-def bundle_layout(model: nn.Module) -> Layout:
-    """``transfuser`` for the Transfuser-style baseline, else ``sparse-moe``."""
-    return "transfuser" if model.planner.config.kind == "transfuser" else "sparse-moe"
+def bundle_layout(planner: PlannerConfig) -> Layout:
+    """The bundle layout a planner exports to: ``transfuser`` for the Transfuser-style
+    baseline, else ``sparse-moe``."""
+    return "transfuser" if planner.kind == "transfuser" else "sparse-moe"
 
 
 def export_model(model: nn.Module) -> nn.Module:
@@ -225,7 +227,7 @@ def export_model(model: nn.Module) -> nn.Module:
     Transfuser-style planner keeps torch's decoder layers as they are.)"""
     check_exportable(model)
     model = copy.deepcopy(model).eval()
-    if bundle_layout(model) == "sparse-moe":
+    if bundle_layout(model.planner.config) == "sparse-moe":
         unpack_attention(model.planner)
     return model
 
@@ -266,7 +268,7 @@ def example_inputs(model: nn.Module, batch: int = EXAMPLE_BATCH) -> dict[str, tu
     lidar = torch.rand(batch, *model.perception.lidar_shape, generator=generator)
     status = torch.zeros(batch, STATUS_DIM)
     status[:, 1] = 1.0
-    if bundle_layout(model) == "transfuser":
+    if bundle_layout(model.planner.config) == "transfuser":
         with torch.no_grad():
             bev_tokens, ego_query, *_ = TransfuserPerceptionGraph(model)(camera, lidar, status)
         return {"perception": (camera, lidar, status), "trajectory": (bev_tokens, ego_query)}
@@ -370,7 +372,7 @@ def export_graph(
 
 def graph_wrappers(model: nn.Module) -> dict[str, nn.Module]:
     """Graph name → the module it is exported from (see the module docstring)."""
-    if bundle_layout(model) == "transfuser":
+    if bundle_layout(model.planner.config) == "transfuser":
         return {
             "perception": TransfuserPerceptionGraph(model),
             "trajectory": TrajectoryGraph(model),
@@ -415,7 +417,7 @@ def export_graphs(
     out_dir.mkdir(parents=True, exist_ok=True)
     steps = model.planner.config.num_steps
     execution = execution or ExecutionPlan()
-    layout = bundle_layout(model)
+    layout = bundle_layout(model.planner.config)
     paths: dict[str, Path] = {}
     for graph, wrapper in graph_wrappers(model).items():
         path = out_dir / f"{graph}.onnx"

@@ -532,6 +532,8 @@ class PlannerRuntime:
         camera, lidar, status = self._validated(camera, lidar, status)
         batch = status.shape[0]
         routed = self.route_mask(status, command)
+        if self.layout == "transfuser":
+            return self._plan_transfuser(camera, lidar, status, proposals, samples, start)
         masks = [routed]
         if proposals:
             masks += [one_hot(np.full(batch, e), self.num_experts) for e in range(self.num_experts)]
@@ -543,8 +545,6 @@ class PlannerRuntime:
                 np.random.default_rng(seed), samples, self.num_steps, batch
             )
         noise = noise.reshape(self.num_steps, runs * batch, POSE_DIM)
-        if self.layout == "transfuser":
-            return self._plan_transfuser(camera, lidar, status, proposals, samples, start)
 
         t0 = time.perf_counter()
         perception = self.perceive(camera, lidar, status)

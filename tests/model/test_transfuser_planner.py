@@ -89,5 +89,5 @@ def test_the_bundle_exporter_picks_the_transfuser_layout() -> None:
 
     model = ArtemisModel(CONFIG)
     check_exportable(model)
-    assert bundle_layout(model) == "transfuser"
+    assert bundle_layout(model.planner.config) == "transfuser"
     assert list(graph_wrappers(model)) == ["perception", "trajectory"]
