@@ -1,6 +1,7 @@
 """``artemis train``: staged (perception, then end-to-end) and distributed ARTEMIS training.
 
-Single process: ``artemis train --data DIR --split NAME --config demo --out RUN``.
+Single process: ``artemis train --data DIR --split NAME --config demo --out RUN`` (``--split
+A,B`` trains on the union of splits A and B).
 Several processes or machines: ``torchrun --nproc_per_node N -m artemis.model.train ...``
 (DDP; gloo on CPU, nccl on GPU). ``artemis train plot RUN`` draws the training curves.
 The feature cache of each split is built on first use (rank 0) under ``--cache``; with a
@@ -27,7 +28,9 @@ def parser() -> argparse.ArgumentParser:
     d = TrainConfig()
     p = argparse.ArgumentParser(prog="artemis train", description=__doc__)
     p.add_argument("--data", required=True, help="data root (navsim_logs/, sensor_blobs/, maps/)")
-    p.add_argument("--split", required=True, help="training split")
+    p.add_argument(
+        "--split", required=True, help="training split, or several comma-separated (their union)"
+    )
     p.add_argument("--config", default="demo", help="demo | paper | model config JSON")
     p.add_argument("--out", required=True, help="run folder (checkpoints, metrics, configs)")
     p.add_argument("--val-split", default=None, help="held-out split for validation")
@@ -152,7 +155,7 @@ def _install_stop_handlers(trainer: Any) -> None:
 
 
 def run_training(args: argparse.Namespace) -> int:
-    from artemis.model.data.dataset import CachedDataset
+    from artemis.model.data.dataset import CachedDataset, split_names, splits_dataset
     from artemis.model.training.distributed import barrier, init_distributed, shutdown
     from artemis.model.training.loop import Trainer
 
@@ -162,13 +165,14 @@ def run_training(args: argparse.Namespace) -> int:
     ctx = init_distributed(cfg.device)
     try:
         root = Path(args.cache) if args.cache else Path(args.data) / "artemis-cache"
-        splits = [args.split] + ([args.val_split] if args.val_split else [])
+        train_splits = split_names(args.split)
+        splits = train_splits + ([args.val_split] if args.val_split else [])
         if ctx.is_main:
             for split in splits:
                 ensure_cache(args.data, split, config, root, args.cache_workers)
         hooks = [build_pdms_hook(args, cfg.progress)] if with_pdms and ctx.is_main else []
         barrier(ctx)
-        train_set = CachedDataset(root, args.split, config.features)
+        train_set = splits_dataset(root, train_splits, config.features)
         val_set = CachedDataset(root, args.val_split, config.features) if args.val_split else None
         trainer = Trainer(
             config, cfg, train_set, args.out, ctx, val_set, resume=args.resume, hooks=hooks

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch.utils.data import DataLoader, Dataset, DistributedSampler
+from torch.utils.data import ConcatDataset, DataLoader, Dataset, DistributedSampler
 
 from artemis.core.config import FeatureConfig
 from artemis.model.data.store import (
@@ -73,6 +73,35 @@ class CachedDataset(Dataset):
         }
         sample["token"] = self.tokens[index]
         return sample
+
+
+def split_names(value: str) -> list[str]:
+    """The split names of a comma-separated ``--split`` value, each once, in order."""
+    names = [name.strip() for name in value.split(",")]
+    if not all(names):
+        raise ValueError(f"--split {value!r}: empty split name")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--split {value!r}: a split is named twice")
+    return names
+
+
+def splits_dataset(cache_root: str | Path, splits: Sequence[str], cfg: FeatureConfig) -> Dataset:
+    """The cached tokens of several splits, one after the other (one split: its dataset).
+
+    A token in two of the splits is refused: it would be drawn twice as often as the others.
+    """
+    parts = [CachedDataset(cache_root, split, cfg) for split in splits]
+    if len(parts) == 1:
+        return parts[0]
+    seen: dict[str, str] = {}
+    for part in parts:
+        for token in part.tokens:
+            if token in seen:
+                raise CacheError(
+                    f"token {token} is in both split {seen[token]!r} and {part.split!r}"
+                )
+            seen[token] = part.split
+    return ConcatDataset(parts)
 
 
 def collate_batch(samples: Sequence[dict[str, Any]]) -> Batch:

@@ -56,9 +56,11 @@ def write_random_cache(
     num: int,
     seed: int = 0,
     commands: Sequence[int] | None = None,
+    token_prefix: str = "tok",
 ) -> Path:
-    """Write ``num`` random entries of ``split`` (tokens ``tok-00000``...) and a complete
-    manifest; ``commands[i]`` is sample i's driving command (default: random)."""
+    """Write ``num`` random entries of ``split`` (tokens ``tok-00000``..., ``token_prefix``
+    names them) and a complete manifest; ``commands[i]`` is sample i's driving command
+    (default: random)."""
     if num < 1:
         raise ValueError(f"a random cache needs at least one entry, got {num}")
     if commands is not None and len(commands) != num:
@@ -71,7 +73,7 @@ def write_random_cache(
         manifest = Manifest.create(cfg)
     record = SplitRecord(data_root=f"random:{seed}", scene_filter={}, complete=True)
     for i in range(num):
-        token = f"tok-{i:05d}"
+        token = f"{token_prefix}-{i:05d}"
         command = int(commands[i]) if commands is not None else int(rng.integers(0, 4))
         rel = entry_relpath(split, RANDOM_LOG, token)
         write_entry(folder / rel, random_entry(cfg, rng, command))

@@ -21,6 +21,8 @@ from artemis.model.data.dataset import (
     collate_batch,
     make_loader,
     split_batch,
+    split_names,
+    splits_dataset,
 )
 from artemis.model.data.random_cache import random_entry, write_random_cache
 from artemis.model.data.store import (
@@ -104,6 +106,22 @@ def test_dataset_refuses_missing_split_and_incomplete_build(tmp_path: Path) -> N
     other = dataclasses.replace(CFG, camera=dataclasses.replace(CFG.camera, width=128))
     with pytest.raises(CacheError, match="no cache manifest"):
         CachedDataset(tmp_path, "train", other)
+
+
+def test_several_splits_train_as_their_union(tmp_path: Path) -> None:
+    write_random_cache(tmp_path, "train", CFG, 3, seed=1)
+    write_random_cache(tmp_path, "train-large", CFG, 4, seed=2, token_prefix="large")
+    assert split_names(" train, train-large") == ["train", "train-large"]
+    for bad, message in (("train,,val", "empty split"), ("train,train", "named twice")):
+        with pytest.raises(ValueError, match=message):
+            split_names(bad)
+    assert isinstance(splits_dataset(tmp_path, ["train"], CFG), CachedDataset)
+    union = splits_dataset(tmp_path, ["train", "train-large"], CFG)
+    tokens = [union[i]["token"] for i in range(len(union))]
+    assert tokens == [f"tok-{i:05d}" for i in range(3)] + [f"large-{i:05d}" for i in range(4)]
+    write_random_cache(tmp_path, "val", CFG, 2, seed=3)
+    with pytest.raises(CacheError, match="tok-00000 is in both split 'train' and 'val'"):
+        splits_dataset(tmp_path, ["train", "val"], CFG)
 
 
 def test_manifest_with_another_format_is_refused(tmp_path: Path) -> None:

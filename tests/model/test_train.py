@@ -37,6 +37,7 @@ def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("cache")
     write_random_cache(root, "train", CONFIG.features, 8, seed=0)
     write_random_cache(root, "val", CONFIG.features, 3, seed=1)
+    write_random_cache(root, "extra", CONFIG.features, 2, seed=2, token_prefix="extra")
     return root
 
 
@@ -141,7 +142,7 @@ def test_checkpoint_errors_name_the_file(tmp_path: Path) -> None:
 
 def test_cli_trains_with_a_dispatch_then_plots(cache: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
-    args = ["--data", str(tmp_path), "--cache", str(cache), "--split", "train"]
+    args = ["--data", str(tmp_path), "--cache", str(cache), "--split", "train,extra"]
     args += ["--val-split", "val", "--config", "demo", "--out", str(run), "--no-progress"]
     args += ["--steps-perception", "1", "--steps-e2e", "1", "--batch-size", "2", "--no-val-pdms"]
     assert train_cli.main([*args, "--dispatch", "per-sample", "--seed", "3"]) == 0
