@@ -108,11 +108,16 @@ def dispatch_experts(
     plus the ``extra`` blocks (the shared experts: every row, gate 1).
 
     ``run_expert(expert, rows)`` returns that expert's output [len(rows), dim] for those rows;
-    with a ``pool`` the blocks of the step run concurrently. Also returns the blocks that ran.
+    with a ``pool`` the blocks of the step run concurrently, the largest submitted first. Also
+    returns the blocks that ran.
     """
     blocks = [*expert_blocks(routing), *extra]
     if pool is None:
         outputs = [run_expert(b.expert, b.rows) for b in blocks]
     else:
-        outputs = list(pool.map(lambda b: run_expert(b.expert, b.rows), blocks))
+        # Longest block first (rows as its cost), so the biggest one (with proposals, the
+        # shared expert on every row) does not start last; combined in the block order.
+        order = sorted(range(len(blocks)), key=lambda i: -len(blocks[i].rows))
+        futures = {i: pool.submit(run_expert, blocks[i].expert, blocks[i].rows) for i in order}
+        outputs = [futures[i].result() for i in range(len(blocks))]
     return combine(blocks, outputs, routing.gates.shape[0]), blocks
