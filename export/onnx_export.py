@@ -10,8 +10,8 @@ computation is the trained one (no re-implementation):
   is a perception output because it is the only batch-sized constant the loop needs; the
   runtime then needs no weights outside the graphs.
 * ``bev_kv.onnx``: bev_tokens → the cross-attention keys and values of every layer of every
-  expert, [B, experts, layers, heads, N, D/heads] each (private experts, then shared): once
-  per plan instead of at every step and for every row.
+  expert, [B, experts, layers, N, D] each (private experts, then shared; heads not split):
+  once per plan instead of at every step and for every row.
 * ``step_encoder.onnx``: (filled_queries [B, t+1, D], ego_query, step) → C_t without padded
   slots [B, t+3, D] and the router logits [B, E] (:meth:`AutoregressivePlanner.step_context`).
 * ``expert_<i>.onnx`` / ``shared_<j>.onnx``: one expert, (context, its BEV keys, values) → its
@@ -34,7 +34,10 @@ plan) is exported at ``attention_opset`` (23): the exporter turns every
 ``scaled_dot_product_attention`` into ONNX's fused ``Attention`` operator, one kernel in place
 of the Reshape/Transpose/MatMul/Softmax chain (an int8 expert graph of the paper config drops
 from 481 to 265 nodes after onnxruntime's optimisation). OpenVINO's ONNX frontend has no
-``Attention``, so a group planned on OpenVINO keeps ``opset`` (18).
+``Attention``, so a group planned on OpenVINO keeps ``opset`` (18). Those graphs then get
+:func:`~artemis.export.attention_heads.fold_attention_heads`: each ``Attention`` takes its
+operands with the heads merged and splits them itself, without the exporter's Reshape and
+Transpose around it (the BEV keys and values are exported merged for this).
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ from torch.nn import functional as F
 
 from artemis.core.config import STATUS_DIM
 from artemis.core.manifest import ExecutionPlan, Layout, graph_group, graph_io
+from artemis.export.attention_heads import fold_attention_heads
 from artemis.model.attention import key_value_projection, unpack_attention
 from artemis.model.config import PlannerConfig
 from artemis.model.planner import CONTEXT_PREFIX
@@ -155,13 +159,11 @@ class BevKeyValuesGraph(nn.Module):
         super().__init__()
         moe = model.planner.moe
         attentions = [layer.cross_attn for e in (*moe.private, *moe.shared) for layer in e.layers]
-        first = attentions[0]
         self.shape = (
             len(moe.private) + len(moe.shared),
             len(moe.private[0].layers) if moe.private else len(moe.shared[0].layers),
             2,
-            first.num_heads,
-            first.embed_dim // first.num_heads,
+            attentions[0].embed_dim,
         )
         projections = [key_value_projection(attn) for attn in attentions]
         with torch.no_grad():
@@ -170,7 +172,7 @@ class BevKeyValuesGraph(nn.Module):
 
     def forward(self, bev_tokens: Tensor) -> tuple[Tensor, Tensor]:
         kv = F.linear(bev_tokens, self.weight, self.bias).unflatten(-1, self.shape)
-        kv = kv.permute(4, 0, 2, 3, 5, 1, 6)  # [2, B, X, L, H, N, D/H]
+        kv = kv.permute(4, 0, 2, 3, 1, 5)  # [2, B, X, L, N, D]
         return kv[0], kv[1]
 
 
@@ -363,6 +365,10 @@ def export_graph(
     except Exception as exc:
         raise ExportError(f"torch.onnx.export failed for the {graph} graph: {exc}") from exc
     program.save(str(path))
+    if opset >= ATTENTION_OPSET:
+        model = onnx.load(str(path))
+        if fold_attention_heads(model):
+            onnx.save(model, str(path))
     try:
         onnx.checker.check_model(str(path), full_check=True)
     except onnx.checker.ValidationError as exc:

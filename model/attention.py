@@ -89,9 +89,15 @@ def _project_key_value(attn: Attention, memory: Tensor) -> Tensor:
     return F.linear(memory, *key_value_projection(attn))
 
 
+def merged_key_values(attn: Attention, memory: Tensor) -> tuple[Tensor, Tensor]:
+    """Keys and values of ``memory`` [B, N, D] for ``attn``, heads not split: two [B, N, D]."""
+    keys, values = _project_key_value(attn, memory).split(attn.embed_dim, dim=-1)
+    return keys, values
+
+
 def key_values(attn: Attention, memory: Tensor) -> tuple[Tensor, Tensor]:
     """Keys and values of ``memory`` [B, N, D] for ``attn``: two [B, H, N, D/H] tensors."""
-    keys, values = _project_key_value(attn, memory).split(attn.embed_dim, dim=-1)
+    keys, values = merged_key_values(attn, memory)
     return split_heads(keys, attn.num_heads), split_heads(values, attn.num_heads)
 
 

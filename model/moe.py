@@ -29,7 +29,7 @@ from typing import get_args
 import torch
 from torch import Tensor, nn
 
-from artemis.model.attention import attend, key_values
+from artemis.model.attention import attend, key_values, merged_key_values, split_heads
 from artemis.model.config import Dispatch, PlannerConfig
 
 DISPATCH_MODES: tuple[str, ...] = get_args(Dispatch)
@@ -104,8 +104,9 @@ class Expert(nn.Module):
         return self.norm(context)
 
     def bev_key_values(self, bev: Tensor) -> tuple[Tensor, Tensor]:
-        """Every layer's cross-attention keys and values: two [B,layers,H,N,D/H]."""
-        pairs = [layer.bev_key_values(bev) for layer in self.layers]
+        """Every layer's cross-attention keys and values, heads not split (the serving
+        layout): two [B,layers,N,D]."""
+        pairs = [merged_key_values(layer.cross_attn, bev) for layer in self.layers]
         return torch.stack([k for k, _ in pairs], dim=1), torch.stack([v for _, v in pairs], dim=1)
 
     def forward_last_row(self, context: Tensor, bev_keys: Tensor, bev_values: Tensor) -> Tensor:
@@ -113,13 +114,14 @@ class Expert(nn.Module):
 
         Equal to ``forward(...)[:, L-1]`` when the slots after L-1 are masked out there: a
         masked key gets softmax weight exactly 0, and rows after L-1 never reach row L-1.
-        bev_keys / bev_values [B,layers,H,N,D/H] from :meth:`bev_key_values`.
+        bev_keys / bev_values [B,layers,N,D] from :meth:`bev_key_values`: each layer splits
+        its own heads, so the exported attention can take them merged.
         """
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            context = layer.forward_cached(
-                context, bev_keys[:, i], bev_values[:, i], None, last_row_only=i == last
-            )
+            heads = layer.cross_attn.num_heads
+            keys, values = split_heads(bev_keys[:, i], heads), split_heads(bev_values[:, i], heads)
+            context = layer.forward_cached(context, keys, values, None, last_row_only=i == last)
         return self.norm(context[:, -1])
 
 

@@ -18,11 +18,14 @@ from artemis.core.manifest import (
     GRAPH_NAMES,
     MANIFEST_FILE,
     BundleError,
+    graph_group,
     graph_io,
     load_bundle_manifest,
 )
+from artemis.export.attention_heads import has_unfolded_heads
 from artemis.export.cli import main as export_main
 from artemis.export.cli import read_scores
+from artemis.export.onnx_export import ATTENTION_OPSET
 from artemis.service.runtime import PlannerRuntime
 
 EXPERT_GRAPHS = (*(f"expert_{i}" for i in range(5)), "shared_0")
@@ -83,6 +86,15 @@ def test_graphs_check_opset_and_dynamic_batch(demo_bundle: Path, graph: str) -> 
     if graph.startswith(("expert_", "shared_")):
         assert isinstance(spec.input("context").shape[1], str)
         assert spec.output("expert_output").shape[1:] == (64,)
+    attention = [n for n in model.graph.node if n.op_type == "Attention"]
+    if opset >= ATTENTION_OPSET and graph_group(graph) == "decoder" and graph != "step_head":
+        # every step graph's attention takes its operands with the heads merged
+        # (attention_heads.py; the refinement's nn.MultiheadAttention exports another chain)
+        assert attention
+        assert not has_unfolded_heads(model)
+        assert all(
+            {a.name for a in n.attribute} >= {"q_num_heads", "kv_num_heads"} for n in attention
+        )
 
 
 def _fingerprints(model: onnx.ModelProto) -> set[tuple]:

@@ -77,8 +77,12 @@ def test_decoder_graphs_export_strict_with_dynamic_rows() -> None:
 def test_bev_key_values_cover_every_expert_layer() -> None:
     model = _small_model()
     planner = model.planner
-    keys, values = BevKeyValuesGraph(model)(torch.randn(2, 9, planner.config.d_model))
-    heads = planner.config.num_heads
+    bev = torch.randn(2, 9, planner.config.d_model)
+    keys, values = BevKeyValuesGraph(model)(bev)
     experts = planner.config.num_private_experts + planner.config.num_shared_experts
-    shape = (2, experts, planner.config.expert_layers, heads, 9, planner.config.d_model // heads)
+    shape = (2, experts, planner.config.expert_layers, 9, planner.config.d_model)
     assert keys.shape == values.shape == shape
+    for index, expert in enumerate(expert_modules(model).values()):
+        want_keys, want_values = expert.bev_key_values(bev)
+        torch.testing.assert_close(keys[:, index], want_keys)
+        torch.testing.assert_close(values[:, index], want_values)
