@@ -13,6 +13,10 @@ For each server, one closed-loop client sends ``--requests``
 sequential /plan requests with proposals off, then on; then ``--clients`` concurrent clients
 (default 2 and 4) measure throughput with proposals off. Servers run one after another, and
 the whole sweep repeats ``--passes`` times, interleaved, so they share the machine's load.
+With ``--interleave`` every server of a pass is up at once (started one after another, so
+that their warm-up measurements do not overlap) and the sequential requests take turns
+between them, one request each, so that a drift of a noisy machine hits them alike; the
+throughput runs stay one server at a time.
 
 Reports client p50/p95, the server's own stage timings (median of ``timing_ms``), and the
 throughput, with the load average before and after, as JSON.
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import io
 import statistics
 import tempfile
@@ -149,6 +154,31 @@ def sequential(
     return {"latencies_ms": latencies, "timing_ms": stages}
 
 
+def alternating(
+    urls: dict[str, str], payload: Payload, bodies: dict[str, str], proposals: bool, requests: int
+) -> dict[str, dict[str, Any]]:
+    """:func:`sequential` for several servers at once, taking turns one request each."""
+    runs = {name: {"latencies_ms": [], "timing_ms": []} for name in urls}
+    clients = {name: httpx.Client(timeout=300) for name in urls}
+    try:
+        for name, url in urls.items():  # the first request of each off the record
+            request = payload.request(bodies[name], proposals)
+            clients[name].post(url + "/plan", **request).raise_for_status()
+        for _ in range(requests):
+            for name, url in urls.items():
+                start = time.perf_counter()
+                response = clients[name].post(
+                    url + "/plan", **payload.request(bodies[name], proposals)
+                )
+                runs[name]["latencies_ms"].append((time.perf_counter() - start) * 1e3)
+                response.raise_for_status()
+                runs[name]["timing_ms"].append(response.json()["timing_ms"])
+    finally:
+        for client in clients.values():
+            client.close()
+    return runs
+
+
 def concurrent(
     url: str, payload: Payload, body: str, clients: int, requests: int
 ) -> dict[str, Any]:
@@ -188,6 +218,35 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def server_env(server: Server) -> dict[str, str]:
+    return {"ARTEMIS_LOG_LEVEL": "warning", **server.env}
+
+
+def interleaved_pass(
+    args: argparse.Namespace, payload: Payload, raw: dict[str, dict[str, Any]]
+) -> None:
+    """One ``--interleave`` pass: every server up, sequential requests taking turns."""
+    with contextlib.ExitStack() as stack:
+        urls = {}
+        for server in args.server:
+            started = stack.enter_context(
+                running(serve_command(server), server_env(server), timeout_s=300)
+            )
+            urls[server.name] = started["url"]
+            raw[server.name]["ready_s"].append(started["ready_s"])
+        bodies = {s.name: s.body for s in args.server}
+        for name, url in urls.items():
+            raw[name]["model"] = httpx.get(url + "/model", timeout=30).json().get("serving")
+        for proposals, key in ((False, "off"), (True, "on")):
+            for name, run in alternating(urls, payload, bodies, proposals, args.requests).items():
+                raw[name][key].append(run)
+        for name, url in urls.items():
+            for clients in args.clients:
+                raw[name]["concurrency"].append(
+                    concurrent(url, payload, bodies[name], clients, args.concurrent_requests)
+                )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--server", action="append", type=Server.parse, required=True)
@@ -197,6 +256,7 @@ def main() -> None:
     parser.add_argument("--clients", type=int, nargs="*", default=[2, 4])
     parser.add_argument("--concurrent-requests", type=int, default=6)
     parser.add_argument("--passes", type=int, default=2)
+    parser.add_argument("--interleave", action="store_true", help="requests take turns")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     width, height = (int(v) for v in args.image_size.split("x"))
@@ -207,9 +267,11 @@ def main() -> None:
         for s in args.server
     }
     for _ in range(args.passes):
+        if args.interleave:
+            interleaved_pass(args, payload, raw)
+            continue
         for server in args.server:
-            env = {"ARTEMIS_LOG_LEVEL": "warning", **server.env}
-            with running(serve_command(server), env, timeout_s=300) as started:
+            with running(serve_command(server), server_env(server), timeout_s=300) as started:
                 url, entry = started["url"], raw[server.name]
                 entry["ready_s"].append(started["ready_s"])
                 entry["model"] = httpx.get(url + "/model", timeout=30).json().get("serving")
@@ -262,6 +324,7 @@ def main() -> None:
         "machine": machine_start,
         "requests_per_pass": args.requests,
         "passes": args.passes,
+        "interleaved": args.interleave,
         "servers": servers,
         "ratios": ratios,
     }
