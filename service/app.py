@@ -212,13 +212,18 @@ class ServiceState:
         """Without a configured expert parallelism, on a multi-core machine that one run has
         to itself, time the blocks of a step one at a time against all at once."""
         self.threads["expert_parallelism"] = self.runtime.expert_parallelism
+        self.threads["expert_parallelism_proposals"] = self.runtime.wide_expert_parallelism
         alone = self.threads["runs"] == 1 and self.threads["available_cpus"] > 1
         if self.settings.expert_parallelism is not None or not alone:
             return
-        timings = self.runtime.tune_expert_parallelism((1, self.runtime.blocks_per_step))
-        self.threads["expert_parallelism"] = self.runtime.expert_parallelism
-        self.threads["expert_parallelism_ms"] = {str(k): round(v, 2) for k, v in timings.items()}
-        log.info("expert parallelism tuned", extra={"timings": timings})
+        candidates = (1, self.runtime.blocks_per_step)
+        for wide, key in ((False, "expert_parallelism"), (True, "expert_parallelism_proposals")):
+            timings = self.runtime.tune_expert_parallelism(candidates, wide=wide)
+            self.threads[key] = (
+                self.runtime.wide_expert_parallelism if wide else self.runtime.expert_parallelism
+            )
+            self.threads[f"{key}_ms"] = {str(k): round(v, 2) for k, v in timings.items()}
+            log.info("expert parallelism tuned", extra={"proposals": wide, "timings": timings})
 
     def plan_blocking(
         self,

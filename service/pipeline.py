@@ -50,9 +50,10 @@ class Runtime(Protocol):
     def tune_threads(self, candidates: Any) -> dict[str, dict[int, float]]: ...
 
     expert_parallelism: int
+    wide_expert_parallelism: int
     blocks_per_step: int
 
-    def tune_expert_parallelism(self, candidates: Any) -> dict[int, float]: ...
+    def tune_expert_parallelism(self, candidates: Any, wide: bool = False) -> dict[int, float]: ...
 
     def plan(
         self,

@@ -216,7 +216,7 @@ class PlannerRuntime:
         )
         self.inter_op_threads = inter_op_threads
         self.spinning = spinning
-        self.expert_pool: ThreadPoolExecutor | None = None
+        self._expert_pools: dict[bool, ThreadPoolExecutor] = {}
         self.set_expert_parallelism(expert_parallelism)
         experts = self.manifest.experts
         self.num_experts = experts.num_private
@@ -295,6 +295,7 @@ class PlannerRuntime:
             "intra_op_threads": dict(self.group_threads),
             "spinning": self.spinning,
             "expert_parallelism": self.expert_parallelism,
+            "expert_parallelism_proposals": self.wide_expert_parallelism,
         }
 
     def tune_threads(
@@ -326,37 +327,49 @@ class PlannerRuntime:
         """Expert blocks of a routed step: its top-k private experts and the shared ones."""
         return self.top_k + self.manifest.experts.num_shared
 
-    def set_expert_parallelism(self, parallelism: int) -> None:
-        """Run up to ``parallelism`` expert blocks of a step at once (1: one after another)."""
+    def set_expert_parallelism(self, parallelism: int, wide: bool | None = None) -> None:
+        """Run up to ``parallelism`` expert blocks of a step at once (1: one after another):
+        in routed plans (``wide=False``), in plans with proposals or samples (``wide=True``,
+        whose steps have a block per private expert), or in both (``None``)."""
         if parallelism < 1:
             raise ValueError(f"expert_parallelism must be >= 1, got {parallelism}")
-        if self.expert_pool is not None:
-            self.expert_pool.shutdown(wait=True)
-        self.expert_parallelism = parallelism
-        self.expert_pool = (
-            ThreadPoolExecutor(parallelism, thread_name_prefix="artemis-expert")
-            if parallelism > 1
-            else None
-        )
+        for is_wide in (False, True) if wide is None else (wide,):
+            pool = self._expert_pools.pop(is_wide, None)
+            if pool is not None:
+                pool.shutdown(wait=True)
+            if parallelism > 1:
+                self._expert_pools[is_wide] = ThreadPoolExecutor(
+                    parallelism, thread_name_prefix="artemis-expert"
+                )
+            if is_wide:
+                self.wide_expert_parallelism = parallelism
+            else:
+                self.expert_parallelism = parallelism
+
+    def expert_pool(self, wide: bool) -> ThreadPoolExecutor | None:
+        """The pool running a step's expert blocks at once (None: one after another)."""
+        return self._expert_pools.get(wide)
 
     def tune_expert_parallelism(
-        self, candidates: Sequence[int], plans: int = 5
+        self, candidates: Sequence[int], plans: int = 5, wide: bool = False
     ) -> dict[int, float]:
-        """Keep the candidate expert parallelism whose decoder stage of a routed plan is
-        fastest (median of ``plans``, the candidates taking turns so that a drift of the
-        machine hits them alike); returns candidate → median decoder time in ms. On a quiet
-        multi-core machine the blocks of a step gain from running at once (each graph is
-        too small to use a second core by itself); on a busy one they may not."""
+        """Keep the candidate expert parallelism whose decoder stage is fastest (median of
+        ``plans``, the candidates taking turns so that a drift of the machine hits them
+        alike), timed on routed plans or, ``wide``, on plans with proposals; returns
+        candidate → median decoder time in ms. On a quiet multi-core machine the blocks of a
+        step gain from running at once (each graph is too small to use a second core by
+        itself); on a busy one they may not, and a routed step has fewer blocks to share
+        out than one with proposals."""
         samples: dict[int, list[float]] = {p: [] for p in dict.fromkeys(candidates)}
         for parallelism in samples:
-            self.set_expert_parallelism(parallelism)
-            self.warmup(proposals=False)
+            self.set_expert_parallelism(parallelism, wide)
+            self.warmup(proposals=wide)
         for _ in range(plans):
             for parallelism, times in samples.items():
-                self.set_expert_parallelism(parallelism)
-                times.append(self.warmup(proposals=False).timings_ms["decoder"])
+                self.set_expert_parallelism(parallelism, wide)
+                times.append(self.warmup(proposals=wide).timings_ms["decoder"])
         timings = {p: float(np.median(times)) for p, times in samples.items()}
-        self.set_expert_parallelism(min(timings, key=timings.get))
+        self.set_expert_parallelism(min(timings, key=timings.get), wide)
         return timings
 
     # ------------------------------------------------------------------ inputs
@@ -460,6 +473,7 @@ class PlannerRuntime:
         names = ("mu", "sigma", "waypoint", "router_weights", "topk_indices")
         collected: dict[str, list[np.ndarray]] = {k: [] for k in names}
         encoder, head = self.sessions["step_encoder"], self.sessions["step_head"]
+        pool = self.expert_pool(wide=rows > batch)
         every_row = np.arange(rows)
         shared_blocks = [
             ExpertBlock(x, every_row, np.ones(rows, dtype=np.float32))
@@ -486,7 +500,7 @@ class PlannerRuntime:
                 feeds = {"context": feed_context, "bev_keys": feed_keys, "bev_values": feed_values}
                 return session.run(None, feeds)[0]
 
-            moe, _ = dispatch_experts(run_expert, routing, shared_blocks, self.expert_pool)
+            moe, _ = dispatch_experts(run_expert, routing, shared_blocks, pool)
             query = context[:, -1] + moe
             mu, sigma, waypoint, stored = head.run(None, {"query": query, "noise": noise[step]})
             if step + 1 < self.num_steps:

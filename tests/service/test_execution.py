@@ -128,7 +128,16 @@ def test_expert_parallelism_tuning_keeps_the_fastest_and_plans_the_same() -> Non
     assert set(timings) == {1, runtime.blocks_per_step} and all(t > 0 for t in timings.values())
     assert runtime.expert_parallelism == min(timings, key=timings.get)
     assert runtime.serving_info()["expert_parallelism"] == runtime.expert_parallelism
+    # plans with proposals have their own setting, tuned on plans with proposals
+    runtime.set_expert_parallelism(1)
+    wide = runtime.tune_expert_parallelism((1, runtime.blocks_per_step), plans=2, wide=True)
+    assert runtime.wide_expert_parallelism == min(wide, key=wide.get)
+    assert runtime.expert_parallelism == 1
+    assert runtime.serving_info()["expert_parallelism_proposals"] == runtime.wide_expert_parallelism
     runtime.set_expert_parallelism(runtime.blocks_per_step)
+    assert (
+        runtime.expert_pool(wide=False) is not None and runtime.expert_pool(wide=True) is not None
+    )
     after = runtime.plan(camera, lidar, status, proposals=True)
     np.testing.assert_array_equal(after.trajectory, before.trajectory)
     np.testing.assert_array_equal(after.proposals, before.proposals)
