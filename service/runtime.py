@@ -452,23 +452,12 @@ class PlannerRuntime:
         ego = np.tile(perception["ego_query"], (repeats, 1))
         queries = np.tile(perception["plan_queries"], (repeats, 1, 1))
         keys, values = bev_kv
-        # Per expert: its keys/values per sample, and (built on first use, then kept for the
-        # plan) gathered for the samples of a block's rows: with proposals or samples most
-        # blocks are the same few rows at every step, and the gather copies megabytes.
+        # Per expert: its keys/values per sample, and (built on first use) per row.
         per_sample = [
             (np.ascontiguousarray(keys[:, x]), np.ascontiguousarray(values[:, x]))
             for x in range(keys.shape[1])
         ]
-        gathered: dict[tuple[int, bytes], tuple[np.ndarray, np.ndarray]] = {}
-
-        def block_key_values(index: int, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            key = (index, samples.tobytes())
-            if key not in gathered:
-                k, v = per_sample[index]
-                same = samples.shape[0] == batch and (samples == np.arange(batch)).all()
-                gathered[key] = (k, v) if same else (k[samples], v[samples])
-            return gathered[key]
-
+        per_row: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         expert_rows = np.zeros(keys.shape[1], dtype=np.int64)
         names = ("mu", "sigma", "waypoint", "router_weights", "topk_indices")
         collected: dict[str, list[np.ndarray]] = {k: [] for k in names}
@@ -494,8 +483,18 @@ class PlannerRuntime:
             def run_expert(index: int, picked: np.ndarray, context=context) -> np.ndarray:
                 """Expert ``index`` on the rows ``picked`` (ascending, unique)."""
                 session = self.expert_sessions[index]
-                feed_keys, feed_values = block_key_values(index, sample[picked])
-                feed_context = context if picked.shape[0] == rows else context[picked]
+                if picked.shape[0] == rows:  # every row: no gather
+                    if index not in per_row:
+                        k, v = per_sample[index]
+                        per_row[index] = (k, v) if rows == batch else (k[sample], v[sample])
+                    feed_context, (feed_keys, feed_values) = context, per_row[index]
+                else:
+                    k, v = per_sample[index]
+                    feed_context, feed_keys, feed_values = (
+                        context[picked],
+                        k[sample[picked]],
+                        v[sample[picked]],
+                    )
                 expert_rows[index] += picked.shape[0]
                 feeds = {"context": feed_context, "bev_keys": feed_keys, "bev_values": feed_values}
                 return session.run(None, feeds)[0]
