@@ -219,9 +219,7 @@ class ServiceState:
         candidates = (1, self.runtime.blocks_per_step)
         for wide, key in ((False, "expert_parallelism"), (True, "expert_parallelism_proposals")):
             timings = self.runtime.tune_expert_parallelism(candidates, wide=wide)
-            self.threads[key] = (
-                self.runtime.wide_expert_parallelism if wide else self.runtime.expert_parallelism
-            )
+            self.threads[key] = self.runtime.expert_parallelism_of(wide)
             self.threads[f"{key}_ms"] = {str(k): round(v, 2) for k, v in timings.items()}
             log.info("expert parallelism tuned", extra={"proposals": wide, "timings": timings})
 

@@ -53,6 +53,8 @@ class Runtime(Protocol):
     wide_expert_parallelism: int
     blocks_per_step: int
 
+    def expert_parallelism_of(self, wide: bool) -> int: ...
+
     def tune_expert_parallelism(self, candidates: Any, wide: bool = False) -> dict[int, float]: ...
 
     def plan(

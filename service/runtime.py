@@ -216,7 +216,9 @@ class PlannerRuntime:
         )
         self.inter_op_threads = inter_op_threads
         self.spinning = spinning
+        # Keyed by "wide": plans with proposals or samples (True) or routed plans (False).
         self._expert_pools: dict[bool, ThreadPoolExecutor] = {}
+        self._expert_parallelism: dict[bool, int] = {}
         self.set_expert_parallelism(expert_parallelism)
         experts = self.manifest.experts
         self.num_experts = experts.num_private
@@ -341,10 +343,19 @@ class PlannerRuntime:
                 self._expert_pools[is_wide] = ThreadPoolExecutor(
                     parallelism, thread_name_prefix="artemis-expert"
                 )
-            if is_wide:
-                self.wide_expert_parallelism = parallelism
-            else:
-                self.expert_parallelism = parallelism
+            self._expert_parallelism[is_wide] = parallelism
+
+    def expert_parallelism_of(self, wide: bool) -> int:
+        """The expert parallelism of routed plans, or (``wide``) of plans with proposals."""
+        return self._expert_parallelism[wide]
+
+    @property
+    def expert_parallelism(self) -> int:
+        return self.expert_parallelism_of(False)
+
+    @property
+    def wide_expert_parallelism(self) -> int:
+        return self.expert_parallelism_of(True)
 
     def expert_pool(self, wide: bool) -> ThreadPoolExecutor | None:
         """The pool running a step's expert blocks at once (None: one after another)."""
