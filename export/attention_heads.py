@@ -22,7 +22,6 @@ class _Graph:
     """Producer / consumer / constant lookups over one graph."""
 
     def __init__(self, graph: onnx.GraphProto) -> None:
-        self.graph = graph
         self.producer = {out: node for node in graph.node for out in node.output}
         self.consumers: dict[str, list[onnx.NodeProto]] = {}
         for node in graph.node:
@@ -76,20 +75,16 @@ def _split_source(g: _Graph, name: str, ranks: dict[str, int]) -> tuple[str, int
     return reshape.input[0], tail[0], tail[1]
 
 
-def _merge_target(g: _Graph, name: str, width: int) -> onnx.NodeProto | None:
-    """The Reshape that ``Transpose`` → ``Reshape([.., .., width])`` turns ``name`` into."""
+def _merge_target(g: _Graph, name: str, width: int, ranks: dict[str, int]) -> onnx.NodeProto | None:
+    """The Reshape that ``Transpose`` → ``Reshape([.., .., width])`` turns ``name`` into (a
+    3D result)."""
     transpose = g.only_consumer(name)
     if not _is_transpose(transpose):
         return None
     reshape = g.only_consumer(transpose.output[0])
-    if reshape is None or reshape.op_type != "Reshape":
+    if reshape is None or reshape.op_type != "Reshape" or ranks.get(reshape.output[0]) != 3:
         return None
-    shape = g.constants.get(reshape.input[1])
-    producer = g.producer.get(reshape.input[1])
-    length = shape.size if shape is not None else len(producer.input) if producer else 0
-    if length != 3 or g.shape_tail(reshape.input[1], 1) != [width]:
-        return None
-    return reshape
+    return reshape if g.shape_tail(reshape.input[1], 1) == [width] else None
 
 
 def _ranks(model: onnx.ModelProto) -> dict[str, int]:
@@ -141,7 +136,7 @@ def fold_attention_heads(model: onnx.ModelProto) -> int:
         if len(heads) != 1:
             continue
         ((num_heads, head_dim),) = heads
-        target = _merge_target(g, node.output[0], num_heads * head_dim)
+        target = _merge_target(g, node.output[0], num_heads * head_dim, ranks)
         if target is None:
             continue
         for slot, (source, _, _) in enumerate(sources):
