@@ -141,23 +141,15 @@ def serve_command(server: Server) -> list[str]:
 def sequential(
     url: str, payload: Payload, body: str, proposals: bool, requests: int
 ) -> dict[str, Any]:
-    latencies, stages = [], []
-    with httpx.Client(timeout=300) as client:
-        # the first request off the record
-        client.post(url + "/plan", **payload.request(body, proposals)).raise_for_status()
-        for _ in range(requests):
-            start = time.perf_counter()
-            response = client.post(url + "/plan", **payload.request(body, proposals))
-            latencies.append((time.perf_counter() - start) * 1e3)
-            response.raise_for_status()
-            stages.append(response.json()["timing_ms"])
-    return {"latencies_ms": latencies, "timing_ms": stages}
+    """``requests`` closed-loop /plan requests to one server (after one off the record)."""
+    return alternating({url: url}, payload, {url: body}, proposals, requests)[url]
 
 
 def alternating(
     urls: dict[str, str], payload: Payload, bodies: dict[str, str], proposals: bool, requests: int
 ) -> dict[str, dict[str, Any]]:
-    """:func:`sequential` for several servers at once, taking turns one request each."""
+    """``requests`` closed-loop /plan requests to each server (after one off the record each),
+    the servers taking turns one request each."""
     runs = {name: {"latencies_ms": [], "timing_ms": []} for name in urls}
     clients = {name: httpx.Client(timeout=300) for name in urls}
     try:
