@@ -4,6 +4,14 @@
 masks and noise the runtime uses (:func:`artemis.service.runtime.sample_noise`), and
 :func:`compare` reports the largest absolute difference per output plus whether the top-k
 indices agree exactly.
+
+The bound per output is :data:`FP32_TOLERANCE_M`, or :data:`SENSITIVITY_MARGIN` times how far
+PyTorch's own plan moves when the camera and LiDAR features move by :data:`INPUT_JITTER`
+(about an fp32 rounding of accumulated op order), whichever is larger. A well-conditioned
+model moves by ~1e-7 m and keeps the fixed bound; a barely trained one can be chaotic where
+it samples (a σ of metres fed back through eight autoregressive steps), and there no two
+float pipelines agree to 1e-4 m, so the bound is PyTorch's own reproducibility instead. An
+export bug moves plans by far more than either.
 """
 
 from __future__ import annotations
@@ -18,6 +26,8 @@ from artemis.core.config import STATUS_DIM
 from artemis.service.runtime import PlannerRuntime, PlanResult, sample_noise
 
 FP32_TOLERANCE_M = 1e-4  # waypoints, metres (issue 4)
+INPUT_JITTER = 1e-6  # relative move of the features for PyTorch's own sensitivity
+SENSITIVITY_MARGIN = 10.0
 CALM_SIGMA_BIAS = -3.5  # softplus(-3.5) · 32 m ≈ 1 m
 COMPARED = ("trajectory", "initial_trajectory", "sigma", "router_weights", "proposals", "samples")
 
@@ -30,10 +40,18 @@ class ParityReport:
     max_abs: dict[str, float] = field(default_factory=dict)
     topk_agreement: float = 1.0
     tolerance: float = FP32_TOLERANCE_M
+    #: How far PyTorch's own outputs move under :data:`INPUT_JITTER` (empty: not measured).
+    sensitivity: dict[str, float] = field(default_factory=dict)
+    #: PyTorch's own top-k agreement under the jitter (1.0: routing is stable there).
+    topk_floor: float = 1.0
 
     @property
     def topk_equal(self) -> bool:
         return self.topk_agreement == 1.0
+
+    def bound(self, key: str) -> float:
+        """The largest |Δ| accepted for ``key``: the tolerance or PyTorch's own sensitivity."""
+        return max(self.tolerance, SENSITIVITY_MARGIN * self.sensitivity.get(key, 0.0))
 
     @property
     def waypoint_error(self) -> float:
@@ -42,15 +60,26 @@ class ParityReport:
 
     @property
     def ok(self) -> bool:
-        return self.topk_equal and all(v <= self.tolerance for v in self.max_abs.values())
+        topk = self.topk_agreement >= min(1.0, self.topk_floor)
+        return topk and all(v <= self.bound(k) for k, v in self.max_abs.items())
+
+    @property
+    def loosened(self) -> list[str]:
+        """Outputs whose bound is PyTorch's own sensitivity, not the fixed tolerance."""
+        return [k for k in self.max_abs if self.bound(k) > self.tolerance]
 
     def summary(self) -> str:
         parts = ", ".join(f"{k} {v:.2e}" for k, v in self.max_abs.items())
-        return f"batch {self.batch}: max |Δ| {parts}; top-k agreement {self.topk_agreement:.3f}"
+        text = f"batch {self.batch}: max |Δ| {parts}; top-k agreement {self.topk_agreement:.3f}"
+        if self.loosened:
+            bounds = ", ".join(f"{k} {self.bound(k):.2e}" for k in self.loosened)
+            text += f"; bounded by PyTorch's own sensitivity: {bounds}"
+        return text
 
     def as_dict(self) -> dict[str, float]:
         return {
             **{f"max_abs_{k}": v for k, v in self.max_abs.items()},
+            **{f"torch_sensitivity_{k}": v for k, v in self.sensitivity.items()},
             "topk_agreement": self.topk_agreement,
         }
 
@@ -149,6 +178,27 @@ def torch_reference(
     return result
 
 
+def jittered(
+    inputs: tuple[np.ndarray, np.ndarray, np.ndarray], seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The camera and LiDAR features moved by ±:data:`INPUT_JITTER` of each value (status kept:
+    its one-hot command must stay exact)."""
+    rng = np.random.default_rng(seed)
+    camera, lidar, status = inputs
+
+    def move(x: np.ndarray) -> np.ndarray:
+        sign = rng.choice(np.array([-1.0, 1.0], dtype=np.float32), size=x.shape)
+        return (x * (1 + INPUT_JITTER * sign)).astype(np.float32)
+
+    return move(camera), move(lidar), status
+
+
+def max_differences(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, float]:
+    """Max |a − b| of every compared output both have."""
+    keys = [k for k in COMPARED if k in a and k in b]
+    return {k: float(np.abs(a[k].astype(np.float64) - b[k]).max()) for k in keys}
+
+
 def compare(
     result: PlanResult, reference: dict[str, np.ndarray], tolerance: float = FP32_TOLERANCE_M
 ) -> ParityReport:
@@ -178,10 +228,14 @@ def check_parity(
     seed: int | None = 0,
     tolerance: float = FP32_TOLERANCE_M,
 ) -> ParityReport:
-    """Plan ``inputs`` with both and compare (proposals and samples included when asked)."""
+    """Plan ``inputs`` with both and compare (proposals and samples included when asked), with
+    PyTorch's own sensitivity measured on jittered inputs (see the module docstring)."""
     camera, lidar, status = inputs
     result = runtime.plan(camera, lidar, status, proposals=proposals, samples=samples, seed=seed)
-    reference = torch_reference(
-        model, camera, lidar, status, proposals=proposals, samples=samples, seed=seed
-    )
-    return compare(result, reference, tolerance)
+    options = {"proposals": proposals, "samples": samples, "seed": seed}
+    reference = torch_reference(model, camera, lidar, status, **options)
+    moved = torch_reference(model, *jittered(inputs), **options)
+    report = compare(result, reference, tolerance)
+    report.sensitivity = max_differences(reference, moved)
+    report.topk_floor = float(np.mean(reference["topk_indices"] == moved["topk_indices"]))
+    return report

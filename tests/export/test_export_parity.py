@@ -8,7 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from artemis.export.parity import check_parity, compare, random_inputs, torch_reference
+from artemis.export.build import ExportOptions, export_bundle
+from artemis.export.parity import (
+    FP32_TOLERANCE_M,
+    calibrate_batchnorm,
+    check_parity,
+    compare,
+    random_inputs,
+    torch_reference,
+)
+from artemis.model.checkpoint import build_model
+from artemis.model.config import demo_config
 from artemis.model.moe import command_route_mask
 from artemis.service.runtime import PlannerRuntime, sample_noise
 
@@ -159,3 +169,23 @@ def test_parity_on_synthetic_scenes(
     assert lidar.sum() > 0 and camera.std() > 0
     report = check_parity(demo_model, runtime, (camera, lidar, status), samples=1, seed=1)
     assert report.ok, report.summary()
+
+
+def test_a_chaotic_model_is_bounded_by_its_own_sensitivity(tmp_path: Path) -> None:
+    """Random weights with a raw Gaussian head (σ of metres, as after a few training steps):
+    its sampled plans are chaotic, so PyTorch alone moves them by decimetres under a 1e-6
+    jitter of the features. The export passes on that bound (and says so), while another
+    model's plans against the same graphs still fail."""
+    torch.manual_seed(0)
+    model = calibrate_batchnorm(build_model(demo_config())).eval()
+    result = export_bundle(model, tmp_path / "bundle", ExportOptions())
+    parity = result.parity
+    assert parity.ok and "samples" in parity.loosened, parity.summary()
+    assert parity.sensitivity["samples"] > 10 * FP32_TOLERANCE_M
+    assert parity.max_abs["router_weights"] <= FP32_TOLERANCE_M
+    assert "bounded by PyTorch's own sensitivity" in parity.summary()
+    assert result.manifest.parity["torch_sensitivity_samples"] == parity.sensitivity["samples"]
+    other = calibrate_batchnorm(build_model(demo_config())).eval()
+    runtime = PlannerRuntime(tmp_path / "bundle", intra_op_threads=1, provider="cpu")
+    wrong = check_parity(other, runtime, random_inputs(model, 2), samples=1)
+    assert not wrong.ok, wrong.summary()
