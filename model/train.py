@@ -67,6 +67,11 @@ def parser() -> argparse.ArgumentParser:
         "--metric-cache", default=None, help="PDMS metric cache folder (default RUN/metric-cache)"
     )
     p.add_argument("--resume", action="store_true", help="continue from RUN/checkpoints/last.pt")
+    p.add_argument(
+        "--init-from",
+        default=None,
+        help="fine-tune: start from this checkpoint's weights (fresh optimizer and schedule)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -84,6 +89,7 @@ def train_config_from_args(args: argparse.Namespace) -> TrainConfig:
         "checkpoint_every": args.checkpoint_every,
         "num_workers": args.workers,
         "seed": args.seed,
+        "init_from": args.init_from,
     }
     if args.no_progress:
         overrides["progress"] = False

@@ -49,6 +49,8 @@ class TrainConfig:
     val_max_batches: int = 0
     checkpoint_every: int = 250
     progress: bool = True
+    #: Fine-tuning: the checkpoint whose weights the run starts from (its stages start afresh).
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         checks = {

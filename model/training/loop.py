@@ -59,6 +59,18 @@ def seed_everything(seed: int, deterministic: bool) -> None:
         torch.backends.cudnn.benchmark = False
 
 
+def load_initial_weights(model: nn.Module, config: ArtemisConfig, path: str | Path) -> None:
+    """Start from another run's weights (fine-tuning); its optimizer, schedule and data
+    position are not taken: this run's stages start afresh. The model configs must match."""
+    payload = load_checkpoint(path)
+    if payload["config"] != config.to_dict():
+        raise ValueError(
+            f"--init-from {path}: its model config differs from this run's --config; "
+            "fine-tuning needs the same architecture"
+        )
+    model.load_state_dict(payload["model"])
+
+
 class DataStream:
     """Endless batches of this rank's shard, epoch after epoch, with a resumable position."""
 
@@ -131,6 +143,8 @@ class Trainer:
             )
         seed_everything(cfg.seed, cfg.deterministic)
         model = build_model(config).to(ctx.device)
+        if cfg.init_from is not None and not resume:
+            load_initial_weights(model, config, cfg.init_from)
         model.train()
         self.model: nn.Module = model
         if ctx.distributed:

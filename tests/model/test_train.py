@@ -127,6 +127,26 @@ def test_resume_refuses_another_model_config(cache: Path, tmp_path: Path) -> Non
         Trainer(other, TRAIN, train_set, tmp_path / "run", init_distributed("cpu"), resume=True)
 
 
+def test_init_from_fine_tunes_another_runs_weights(cache: Path, tmp_path: Path) -> None:
+    make_trainer(cache, tmp_path / "base").run()
+    base = load_checkpoint(tmp_path / "base/checkpoints/end_to_end.pt")
+    tune = TRAIN.replace(
+        steps_perception=0, steps_e2e=1, init_from=str(tmp_path / "base/checkpoints/end_to_end.pt")
+    )
+    trainer = make_trainer(cache, tmp_path / "tune", tune)
+    start = trainer.model.state_dict()
+    assert all(torch.equal(start[k], v) for k, v in base["model"].items())
+    trainer.run()
+    tuned = load_checkpoint(tmp_path / "tune/checkpoints/end_to_end.pt")
+    assert tuned["step"] == 1 and tuned["train_config"]["init_from"] == tune.init_from
+    assert any(not torch.equal(tuned["model"][k], v) for k, v in base["model"].items())
+    train_set = CachedDataset(cache, "train", CONFIG.features)
+    with pytest.raises(ValueError, match=r"--init-from .* differs"):
+        Trainer(
+            CONFIG.replace(name="other"), tune, train_set, tmp_path / "x", init_distributed("cpu")
+        )
+
+
 def test_checkpoint_errors_name_the_file(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "none.pt")
