@@ -133,10 +133,8 @@ def _rows() -> list[Row]:
         "refinement-1": ("1 refinement layer", {"refinement.cross_attention_layers": 1}),
         "refinement-3": ("3 refinement layers", {"refinement.cross_attention_layers": 3}),
     }
-    # A second seed where one seed beat the full model by more than the seeds' spread.
-    second_seed = ("experts-3", "top-3")
     for name, (label, changes) in scale.items():
-        for seed in TRAIN_SEEDS[:2] if name in second_seed else TRAIN_SEEDS[:1]:
+        for seed in TRAIN_SEEDS[:2]:
             rows.append(Row(f"scale-{name}-s{seed}", "scale", label, changes=changes, seed=seed))
     rows.append(
         Row("data-480-logs-s0", "data", "480 training logs, 1,800 steps", train_split="train-large")

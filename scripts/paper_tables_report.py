@@ -27,7 +27,7 @@ TITLES = {
     "components": "Components (paper Table III)",
     "routing": "Routing (paper Table IV)",
     "experts": "Each private expert forced alone, no retraining (paper Table V)",
-    "scale": "Experts, top-k and refinement depth (paper Tables VI–VII), seed 0 (seeds 0–1 for 3 experts and top-3)",
+    "scale": "Experts, top-k and refinement depth (paper Tables VI–VII), seeds 0–1",
     "data": "More training data against more steps, seed 0",
 }
 

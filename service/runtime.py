@@ -463,12 +463,21 @@ class PlannerRuntime:
         ego = np.tile(perception["ego_query"], (repeats, 1))
         queries = np.tile(perception["plan_queries"], (repeats, 1, 1))
         keys, values = bev_kv
-        # Per expert: its keys/values per sample, and (built on first use) per row.
+        # Per expert: its keys/values per sample, and (built on first use) per row. At batch 1
+        # every row is sample 0, so a block of n rows takes the first n of the per-row arrays
+        # (a contiguous view: no copy per call); at larger batches a block gathers its rows.
         per_sample = [
             (np.ascontiguousarray(keys[:, x]), np.ascontiguousarray(values[:, x]))
             for x in range(keys.shape[1])
         ]
         per_row: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+        def row_key_values(index: int) -> tuple[np.ndarray, np.ndarray]:
+            if index not in per_row:
+                k, v = per_sample[index]
+                per_row[index] = (k, v) if rows == batch else (k[sample], v[sample])
+            return per_row[index]
+
         expert_rows = np.zeros(keys.shape[1], dtype=np.int64)
         names = ("mu", "sigma", "waypoint", "router_weights", "topk_indices")
         collected: dict[str, list[np.ndarray]] = {k: [] for k in names}
@@ -495,10 +504,11 @@ class PlannerRuntime:
                 """Expert ``index`` on the rows ``picked`` (ascending, unique)."""
                 session = self.expert_sessions[index]
                 if picked.shape[0] == rows:  # every row: no gather
-                    if index not in per_row:
-                        k, v = per_sample[index]
-                        per_row[index] = (k, v) if rows == batch else (k[sample], v[sample])
-                    feed_context, (feed_keys, feed_values) = context, per_row[index]
+                    feed_context, (feed_keys, feed_values) = context, row_key_values(index)
+                elif batch == 1:
+                    k, v = row_key_values(index)
+                    n = picked.shape[0]
+                    feed_context, feed_keys, feed_values = context[picked], k[:n], v[:n]
                 else:
                     k, v = per_sample[index]
                     feed_context, feed_keys, feed_values = (
