@@ -7,11 +7,11 @@ indices agree exactly.
 
 The bound per output is :data:`FP32_TOLERANCE_M`, or :data:`SENSITIVITY_MARGIN` times how far
 PyTorch's own plan moves when the camera and LiDAR features move by :data:`INPUT_JITTER`
-(about an fp32 rounding of accumulated op order), whichever is larger. A well-conditioned
-model moves by ~1e-7 m and keeps the fixed bound; a barely trained one can be chaotic where
-it samples (a σ of metres fed back through eight autoregressive steps), and there no two
-float pipelines agree to 1e-4 m, so the bound is PyTorch's own reproducibility instead. An
-export bug moves plans by far more than either.
+(about an fp32 rounding of accumulated op order), whichever is larger. A trained model moves
+by ~1e-5 m (the shipped demo checkpoint: at most 1.5e-5 m), so its bounds stay near the fixed
+one; a barely trained one can be chaotic where it samples (a σ of metres fed back through
+eight autoregressive steps), and there no two float pipelines agree to 1e-4 m, so the bound is
+PyTorch's own reproducibility instead. An export bug moves plans by far more than either.
 """
 
 from __future__ import annotations
