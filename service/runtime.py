@@ -503,12 +503,11 @@ class PlannerRuntime:
             def run_expert(index: int, picked: np.ndarray, context=context) -> np.ndarray:
                 """Expert ``index`` on the rows ``picked`` (ascending, unique)."""
                 session = self.expert_sessions[index]
-                if picked.shape[0] == rows:  # every row: no gather
-                    feed_context, (feed_keys, feed_values) = context, row_key_values(index)
-                elif batch == 1:
+                n = picked.shape[0]
+                if n == rows or batch == 1:  # the first n per-row keys/values: no gather
                     k, v = row_key_values(index)
-                    n = picked.shape[0]
-                    feed_context, feed_keys, feed_values = context[picked], k[:n], v[:n]
+                    feed_context = context if n == rows else context[picked]
+                    feed_keys, feed_values = k[:n], v[:n]
                 else:
                     k, v = per_sample[index]
                     feed_context, feed_keys, feed_values = (
@@ -516,7 +515,7 @@ class PlannerRuntime:
                         k[sample[picked]],
                         v[sample[picked]],
                     )
-                expert_rows[index] += picked.shape[0]
+                expert_rows[index] += n
                 feeds = {"context": feed_context, "bev_keys": feed_keys, "bev_values": feed_values}
                 return session.run(None, feeds)[0]
 
