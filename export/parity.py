@@ -193,10 +193,14 @@ def jittered(
     return move(camera), move(lidar), status
 
 
+def max_abs_difference(a: np.ndarray, b: np.ndarray) -> float:
+    """Max |a − b|, computed in float64."""
+    return float(np.abs(a.astype(np.float64) - b).max())
+
+
 def max_differences(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, float]:
     """Max |a − b| of every compared output both have."""
-    keys = [k for k in COMPARED if k in a and k in b]
-    return {k: float(np.abs(a[k].astype(np.float64) - b[k]).max()) for k in keys}
+    return {k: max_abs_difference(a[k], b[k]) for k in COMPARED if k in a and k in b}
 
 
 def compare(
@@ -211,7 +215,7 @@ def compare(
         theirs = reference[key]
         if ours.shape != theirs.shape:
             raise ValueError(f"{key}: runtime shape {ours.shape} != torch shape {theirs.shape}")
-        report.max_abs[key] = float(np.abs(ours.astype(np.float64) - theirs).max())
+        report.max_abs[key] = max_abs_difference(ours, theirs)
     if result.topk_indices.shape != reference["topk_indices"].shape:
         raise ValueError("top-k indices of the runtime and torch differ in shape")
     report.topk_agreement = float(np.mean(result.topk_indices == reference["topk_indices"]))
