@@ -180,25 +180,33 @@ def quantize_int8(
 
 
 DECODER_INT8_METHOD = (
-    "onnxruntime dynamic quantization of every expert graph's MatMul weights (int8, "
-    "per-channel; activations quantized per call), the other graphs fp32"
+    "onnxruntime dynamic quantization of every expert graph's MatMul weights (int8 with a "
+    "7-bit range, per-channel; activations quantized per call), the other graphs fp32"
 )
 TRAJECTORY_INT8_METHOD = (
-    "onnxruntime dynamic quantization of the trajectory graph's MatMul weights (int8, "
-    "per-channel; activations quantized per call), perception fp32"
+    "onnxruntime dynamic quantization of the trajectory graph's MatMul weights (int8 with a "
+    "7-bit range, per-channel; activations quantized per call), perception fp32"
 )
 
 
 def quantize_decoder_int8(source: Path, target: Path) -> None:
     """Dynamic int8 quantization of one expert graph: its weights become int8 (4× fewer
     bytes read per call, the decoder's bound at batch 1) and onnxruntime's integer MatMul
-    kernels (VNNI / AMX-INT8) run it, with activations quantized on the fly."""
+    kernels (VNNI / AMX-INT8) run it, with activations quantized on the fly.
+
+    The weights use 7 of the 8 bits (``reduce_range``), as onnxruntime recommends for CPUs
+    without VNNI: there its u8×s8 kernel (``vpmaddubsw``) adds pairs of products in int16,
+    which saturates with full-range weights (255·127·2 > 32767). A bundle must plan the same
+    on every x86 CPU it is served on, so the bit is given up everywhere: on an AVX2-only CPU
+    (AMD EPYC) one demo expert's output moved 6.4 % of its range with full-range weights
+    and 0.47 % with 7-bit ones, at the same speed."""
     with _quiet():
         quantize_dynamic(
             str(source),
             str(target),
             op_types_to_quantize=["MatMul"],
             per_channel=True,
+            reduce_range=True,
             weight_type=QuantType.QInt8,
         )
     onnx.checker.check_model(str(target), full_check=True)

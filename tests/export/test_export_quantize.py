@@ -146,8 +146,15 @@ def test_int8_decoder_quantizes_every_expert_graph(
     assert "dynamic quantization" in precision.method
     layout = expert_layout(demo_model.config, dict(zip(DRIVING, range(4))))
     for name in layout.all_names:
-        ops = {node.op_type for node in onnx.load(str(work / f"{name}.onnx")).graph.node}
-        assert {"MatMulInteger", "DynamicQuantizeLinear"} <= ops, name
+        graph = onnx.load(str(work / f"{name}.onnx")).graph
+        assert {"MatMulInteger", "DynamicQuantizeLinear"} <= {n.op_type for n in graph.node}, name
+        # 7-bit weights: u8×s8 pairs cannot saturate int16 on CPUs without VNNI (AVX2)
+        int8 = [
+            onnx.numpy_helper.to_array(t)
+            for t in graph.initializer
+            if t.data_type == TensorProto.INT8
+        ]
+        assert int8 and max(int(np.abs(w.astype(np.int16)).max()) for w in int8) <= 64, name
     step_ops = {node.op_type for node in onnx.load(str(work / "step_encoder.onnx")).graph.node}
     assert "MatMulInteger" not in step_ops  # only the experts are quantized
     write_manifest(
