@@ -130,10 +130,13 @@ def test_paper_forward_full_resolution_batch_1_and_2() -> None:
     assert pair.bev_semantic.shape == (2, 7, 128, 256)
     assert single.agent_states.shape == (1, 30, 5) and pair.agent_logits.shape == (2, 30)
     assert pair.agent_queries.shape == (2, 30, 256)
-    for name in vars(single):  # eval mode: a sample's output does not depend on its batch
-        torch.testing.assert_close(
-            getattr(single, name)[0], getattr(pair, name)[0], atol=1e-4, rtol=1e-4
-        )
+    # Eval mode: a sample's output does not depend on its batch, up to fp32 rounding, which
+    # scales with the tensor (the convolution kernels summing in another order per batch size
+    # moved bev_tokens, |x| ≤ 140, by 2e-4 on an AVX2 CPU): 1e-4 of each tensor's largest value.
+    for name in vars(single):
+        reference = getattr(pair, name)[0]
+        tolerance = 1e-4 * float(reference.abs().max())
+        torch.testing.assert_close(getattr(single, name)[0], reference, atol=tolerance, rtol=0)
     assert not torch.allclose(pair.bev_tokens[0], pair.bev_tokens[1])
 
 
