@@ -6,7 +6,7 @@ calibrated on random inputs and the Gaussian head calmed to a trained head's ran
 model; the export runs the usual parity gate.
 
 Usage: ``python bench/random_bundle.py --config paper --out runs/bench/paper [--seed 0]
-[--decoder-precision int8]``
+[--precision int8] [--decoder-precision int8]``
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from artemis.export.build import ExportOptions, export_bundle
+from artemis.export.build import DECODER_PRECISIONS, PRECISIONS, ExportOptions, export_bundle
 from artemis.export.parity import calibrate_batchnorm, calm_gaussian_head
 from artemis.model.artemis_model import ArtemisModel
 from artemis.model.config import PRESETS
@@ -35,7 +35,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--parity-batch", type=int, default=1)
-    parser.add_argument("--decoder-precision", choices=("fp32", "int8"), default="fp32")
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32", help="perception")
+    parser.add_argument("--decoder-precision", choices=DECODER_PRECISIONS, default="fp32")
     args = parser.parse_args()
     start = time.perf_counter()
     result = export_bundle(
@@ -45,6 +46,7 @@ def main() -> None:
             name=f"artemis-{args.config}-random-{args.seed}",
             data=f"random weights (seed {args.seed}), BatchNorm calibrated on random inputs",
             parity_batch=args.parity_batch,
+            precision=args.precision,
             decoder_precision=args.decoder_precision,
             force=True,
         ),

@@ -8,11 +8,39 @@ import platform
 from pathlib import Path
 from typing import Any
 
+from artemis.service.execution import cpu_flags
+
+# The instruction sets that decide which kernels run (fp32 FMA width, int8 dot products, bf16):
+# a figure measured with AMX says nothing about a CPU with AVX2 only.
+ISA_FLAGS = (
+    "avx2",
+    "fma",
+    "avx512f",
+    "avx512_vnni",
+    "avx_vnni",
+    "avx512_bf16",
+    "amx_bf16",
+    "amx_int8",
+)
+
+
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The first processor's ``model name`` (the architecture where /proc/cpuinfo is absent)."""
+    try:
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.machine()
+
 
 def machine() -> dict[str, Any]:
     """CPUs, platform and the load average now (benchmarks share the machine: say how much)."""
     return {
         "cpus": os.cpu_count(),
+        "cpu_model": cpu_model(),
+        "cpu_isa": sorted(flag for flag in ISA_FLAGS if flag in cpu_flags()),
         "platform": platform.platform(),
         "python": platform.python_version(),
         "note": "shared 2-core development machine: other jobs ran beside the benchmark, so "
