@@ -10,6 +10,8 @@ and exit 0.
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import logging
 import signal
 import sys
 from functools import partial
@@ -23,7 +25,7 @@ from artemis.service.execution import (
     ExecutionError,
     resolve_execution,
 )
-from artemis.service.logging import configure_logging
+from artemis.service.logging import LOGGER_NAME, configure_logging
 from artemis.service.settings import ServiceSettings, settings_from_env
 
 EXIT_BAD_BUNDLE = 2
@@ -31,6 +33,14 @@ EXIT_STARTUP_FAILED = 1
 
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+log = logging.getLogger(LOGGER_NAME)
+
+
+def http_parser() -> str:
+    """uvicorn's HTTP/1.1 parser: httptools (C, in the ``serve`` extras) where importable, else
+    h11. Reading a 2.4 MB ``/plan`` body takes h11 ~6 ms more than a bare socket and
+    httptools ~3 ms (``bench/results/http_floor_avx2.json``)."""
+    return "httptools" if importlib.util.find_spec("httptools") is not None else "h11"
 
 
 def _after_graceful_shutdown(signum: int, frame: object) -> None:
@@ -120,10 +130,13 @@ def main(argv: list[str] | None = None) -> int:
     # The bundle was verified just above (for the one-line refusal); the runtime need not
     # hash it again.
     app = create_app(settings, partial(PlannerRuntime, verify=False), on_fatal=on_fatal)
+    parser = http_parser()
+    log.info(f"HTTP parser: {parser}")
     config = uvicorn.Config(
         app,
         host=settings.host,
         port=settings.port,
+        http=parser,
         access_log=False,
         log_config=None,
         timeout_graceful_shutdown=settings.shutdown_grace_s,

@@ -110,6 +110,8 @@ def test_binary_body_over_http_is_the_json_plan_and_smaller(
     )
     assert framing.status_code == 400
     assert framing.json()["error"]["code"] == "invalid_binary_body"
+    # the serve extras bring uvicorn's C parser, which reads a large body twice as fast as h11
+    assert "HTTP parser: httptools" in server.log(tail=None)
 
 
 def test_shapes_samples_and_experts(server: ServerProcess, scene_dir: Path) -> None:
