@@ -254,13 +254,21 @@ class PrecisionSpec(_Strict):
     """Numeric precision of the stored graphs: ``perception`` that graph, ``decoder`` the
     expert graphs (the step encoder, head and BEV keys/values stay fp32), ``refinement`` that
     graph; ``method`` says how a reduced-precision graph was made and ``calibration`` what an
-    int8 graph was calibrated on."""
+    int8 graph was calibrated on. ``decoder_weight_bits`` is the range of an int8 decoder's
+    weights: 7 (what the exporter writes, safe on every x86 CPU) or 8; None (an fp32 decoder,
+    or an int8 one exported before it was recorded: those used all 8 bits)."""
 
     perception: Precision = "fp32"
     decoder: Precision = "fp32"
     refinement: Precision = "fp32"
     method: str | None = None
     calibration: str | None = None
+    decoder_weight_bits: Literal[7, 8] | None = None
+
+    @property
+    def full_range_int8_decoder(self) -> bool:
+        """An int8 decoder whose weights use all 8 bits (they saturate without VNNI)."""
+        return self.decoder == "int8" and (self.decoder_weight_bits or 8) == 8
 
 
 Provider = Literal["cpu", "openvino"]

@@ -40,6 +40,7 @@ from artemis.export.onnx_export import (
 from artemis.export.parity import FP32_TOLERANCE_M, ParityReport, check_parity, random_inputs
 from artemis.export.quantize import (
     DECODER_INT8_METHOD,
+    DECODER_INT8_WEIGHT_BITS,
     TRAJECTORY_INT8_METHOD,
     Features,
     QuantizationConfig,
@@ -223,7 +224,13 @@ def reduce_decoder_precision(
         fp32.unlink()
     decoder_method = TRAJECTORY_INT8_METHOD if transfuser else DECODER_INT8_METHOD
     method = "; ".join(m for m in (precision.method, decoder_method) if m)
-    return precision.model_copy(update={"decoder": "int8", "method": method})
+    return precision.model_copy(
+        update={
+            "decoder": "int8",
+            "method": method,
+            "decoder_weight_bits": DECODER_INT8_WEIGHT_BITS,
+        }
+    )
 
 
 def export_bundle(

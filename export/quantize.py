@@ -179,6 +179,7 @@ def quantize_int8(
     onnx.checker.check_model(str(target), full_check=True)
 
 
+DECODER_INT8_WEIGHT_BITS = 7  # reduce_range: see quantize_decoder_int8
 DECODER_INT8_METHOD = (
     "onnxruntime dynamic quantization of every expert graph's MatMul weights (int8 with a "
     "7-bit range, per-channel; activations quantized per call), the other graphs fp32"

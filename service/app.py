@@ -170,6 +170,8 @@ class ServiceState:
                 )
         for graph, reason in getattr(self.runtime, "graph_fallbacks", {}).items():
             log.warning(f"graph {graph} runs on the CPU provider: {reason}")
+        for warning in getattr(self.runtime, "warnings", []):
+            log.warning(f"bundle {bundle}: {warning}")
         self.metrics.observe_execution(self.runtime.execution)
         for group in self.runtime.execution:
             self.metrics.intra_op_threads.labels(group=group).set(intra)

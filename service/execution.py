@@ -15,13 +15,14 @@ has one or the other (the ``serve-openvino`` extra is the former).
 from __future__ import annotations
 
 import json
+import platform
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import onnxruntime as ort
 
-from artemis.core.manifest import GRAPH_GROUPS, ExecutionPlan, ExecutionSpec
+from artemis.core.manifest import GRAPH_GROUPS, ExecutionPlan, ExecutionSpec, PrecisionSpec
 
 CPU_PROVIDER = "CPUExecutionProvider"
 OPENVINO_PROVIDER = "OpenVINOExecutionProvider"
@@ -30,6 +31,9 @@ PrecisionChoice = Literal["auto", "fp32", "bf16"]
 PROVIDER_CHOICES: tuple[str, ...] = ("auto", "cpu", "openvino")
 PRECISION_CHOICES: tuple[str, ...] = ("auto", "fp32", "bf16")
 BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
+# x86 int8 dot-product instructions that sum u8×s8 products in int32 (no int16 saturation).
+INT8_DOT_CPU_FLAGS = ("avx512_vnni", "avx_vnni", "amx_int8")
+X86_MACHINES = ("x86_64", "amd64", "i686", "i386")
 CPUINFO = Path("/proc/cpuinfo")
 # OpenVINO's CPU plugin fails to compile some bf16 decoder graphs with its "snippets"
 # subgraph fusion ("BrgemmCopyB expression is not found"); without it they compile and run.
@@ -71,6 +75,27 @@ def cpu_flags(cpuinfo: Path = CPUINFO) -> set[str]:
 def cpu_has_bf16(flags: set[str] | None = None) -> bool:
     flags = cpu_flags() if flags is None else flags
     return any(flag in flags for flag in BF16_CPU_FLAGS)
+
+
+def int8_saturation_warning(
+    precision: PrecisionSpec, flags: set[str] | None = None, machine: str | None = None
+) -> str | None:
+    """Why an int8 decoder would plan inaccurately on this CPU, or None.
+
+    Without VNNI or AMX-INT8, onnxruntime's x86 u8×s8 kernel adds pairs of products in int16,
+    which weights using all 8 bits saturate (bundles exported before 7-bit weights)."""
+    if not precision.full_range_int8_decoder:
+        return None
+    machine = (platform.machine() if machine is None else machine).lower()
+    flags = cpu_flags() if flags is None else flags
+    if machine not in X86_MACHINES or any(flag in flags for flag in INT8_DOT_CPU_FLAGS):
+        return None
+    return (
+        "the int8 decoder's weights use the full 8-bit range and this CPU has neither VNNI nor "
+        "AMX-INT8: onnxruntime's u8×s8 kernels saturate their int16 sums here (an expert's "
+        "output off by several % of its range); re-export the bundle, whose int8 weights then "
+        "use 7 bits"
+    )
 
 
 def openvino_installed() -> bool:

@@ -47,7 +47,12 @@ from artemis.core.manifest import (
     graph_io,
     load_bundle_manifest,
 )
-from artemis.service.execution import Resolved, resolve_execution, session_providers
+from artemis.service.execution import (
+    Resolved,
+    int8_saturation_warning,
+    resolve_execution,
+    session_providers,
+)
 from artemis.service.moe import ExpertBlock, dispatch_experts, route
 
 POSE_DIM = 3  # x, y, heading
@@ -233,6 +238,8 @@ class PlannerRuntime:
         perception = self.manifest.graphs.perception
         self.camera_shape = tuple(_static_dim(perception, "camera", a) for a in (1, 2, 3))
         self.lidar_shape = tuple(_static_dim(perception, "lidar", a) for a in (1, 2, 3))
+        warning = int8_saturation_warning(self.manifest.precision)
+        self.warnings: list[str] = [warning] if warning else []
         self.load_sessions(intra_op_threads)
 
     def load_sessions(self, intra_op_threads: int | Mapping[str, int | None] | None) -> None:
@@ -294,6 +301,7 @@ class PlannerRuntime:
             "execution": {group: r.describe() for group, r in self.execution.items()},
             "session_providers": self.providers_in_use(),
             "graph_fallbacks": dict(self.graph_fallbacks),
+            "warnings": list(self.warnings),
             "intra_op_threads": dict(self.group_threads),
             "spinning": self.spinning,
             "expert_parallelism": self.expert_parallelism,

@@ -143,7 +143,8 @@ def test_int8_decoder_quantizes_every_expert_graph(
     options = ExportOptions(decoder_precision="int8")
     precision = reduce_decoder_precision(work, demo_model.config, options, PrecisionSpec())
     assert precision.decoder == "int8" and precision.perception == "fp32"
-    assert "dynamic quantization" in precision.method
+    assert "dynamic quantization" in precision.method and precision.decoder_weight_bits == 7
+    assert not precision.full_range_int8_decoder
     layout = expert_layout(demo_model.config, dict(zip(DRIVING, range(4))))
     for name in layout.all_names:
         graph = onnx.load(str(work / f"{name}.onnx")).graph

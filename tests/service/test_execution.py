@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from artemis.core.manifest import ExecutionPlan, ExecutionSpec
+from artemis.core.manifest import ExecutionPlan, ExecutionSpec, PrecisionSpec
 from artemis.service.execution import (
     CPU_PROVIDER,
     OPENVINO_PROVIDER,
@@ -16,6 +16,7 @@ from artemis.service.execution import (
     Resolved,
     cpu_flags,
     cpu_has_bf16,
+    int8_saturation_warning,
     openvino_installed,
     resolve_execution,
     session_providers,
@@ -78,6 +79,24 @@ def test_cpu_flags_are_read_from_cpuinfo(tmp_path: Path) -> None:
     assert {"amx_bf16", "avx2"} <= cpu_flags(info)
     assert cpu_has_bf16({"avx512_bf16"}) and not cpu_has_bf16({"avx512f", "avx2"})
     assert cpu_flags(tmp_path / "missing") == set()
+
+
+def test_a_full_range_int8_decoder_is_flagged_on_a_cpu_without_vnni() -> None:
+    old = PrecisionSpec(decoder="int8")  # exported before the weight range was recorded
+    new = PrecisionSpec(decoder="int8", decoder_weight_bits=7)
+    avx2 = {"avx2", "fma"}
+    warning = int8_saturation_warning(old, avx2, "x86_64")
+    assert warning and "VNNI" in warning and "re-export" in warning
+    assert int8_saturation_warning(
+        PrecisionSpec(decoder="int8", decoder_weight_bits=8), avx2, "x86_64"
+    )
+    assert int8_saturation_warning(new, avx2, "x86_64") is None
+    assert int8_saturation_warning(old, avx2 | {"avx512_vnni"}, "x86_64") is None
+    assert int8_saturation_warning(old, avx2 | {"amx_int8"}, "x86_64") is None
+    assert int8_saturation_warning(old, set(), "aarch64") is None
+    assert int8_saturation_warning(PrecisionSpec(), avx2, "x86_64") is None  # fp32 decoder
+    runtime = PlannerRuntime(DEMO, intra_op_threads=1)  # the shipped bundle: fp32 decoder
+    assert runtime.warnings == [] and runtime.serving_info()["warnings"] == []
 
 
 @pytest.mark.skipif(openvino_installed(), reason="checks the plain onnxruntime fallback")
