@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import json
+import logging
+import platform
+import shutil
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 
 from artemis.core.manifest import ExecutionPlan, ExecutionSpec, PrecisionSpec
+from artemis.service import execution
+from artemis.service.app import create_app
 from artemis.service.execution import (
     CPU_PROVIDER,
     OPENVINO_PROVIDER,
+    X86_MACHINES,
     ExecutionError,
     Resolved,
     cpu_flags,
@@ -21,7 +29,9 @@ from artemis.service.execution import (
     resolve_execution,
     session_providers,
 )
+from artemis.service.logging import LOGGER_NAME
 from artemis.service.runtime import PlannerRuntime
+from artemis.service.settings import ServiceSettings
 
 ROOT = Path(__file__).resolve().parents[2]
 DEMO = ROOT / "bundles" / "artemis-demo"
@@ -97,6 +107,30 @@ def test_a_full_range_int8_decoder_is_flagged_on_a_cpu_without_vnni() -> None:
     assert int8_saturation_warning(PrecisionSpec(), avx2, "x86_64") is None  # fp32 decoder
     runtime = PlannerRuntime(DEMO, intra_op_threads=1)  # the shipped bundle: fp32 decoder
     assert runtime.warnings == [] and runtime.serving_info()["warnings"] == []
+
+
+@pytest.mark.skipif(platform.machine().lower() not in X86_MACHINES, reason="x86 kernels only")
+def test_the_service_warns_of_a_full_range_int8_decoder_without_vnni(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    bundle = tmp_path / "bundle"
+    shutil.copytree(DEMO, bundle)
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    manifest["precision"]["decoder"] = "int8"  # as bundles exported before 7-bit weights say
+    (bundle / "manifest.json").write_text(json.dumps(manifest))
+    monkeypatch.setattr(execution, "cpu_flags", lambda: {"avx2", "fma"})  # an AVX2-only CPU
+    settings = ServiceSettings(bundle=bundle, threads=1, expert_parallelism=1)
+    with (
+        caplog.at_level(logging.WARNING, logger=LOGGER_NAME),
+        TestClient(create_app(settings)) as client,
+    ):
+        deadline = time.monotonic() + 60
+        while client.get("/readyz").status_code != 200:  # warm-up done before the app stops
+            assert time.monotonic() < deadline, "the bundle never became ready"
+            time.sleep(0.05)
+        warnings = client.get("/model").json()["serving"]["warnings"]
+    assert len(warnings) == 1 and "VNNI" in warnings[0]
+    assert "re-export" in caplog.text
 
 
 @pytest.mark.skipif(openvino_installed(), reason="checks the plain onnxruntime fallback")
