@@ -197,8 +197,8 @@ def quantize_decoder_int8(source: Path, target: Path) -> None:
 
     The weights use 7 of the 8 bits (``reduce_range``), as onnxruntime recommends for CPUs
     without VNNI: there its u8×s8 kernel (``vpmaddubsw``) adds pairs of products in int16,
-    which saturates with full-range weights (255·127·2 > 32767). A bundle must plan the same
-    on every x86 CPU it is served on, so the bit is given up everywhere: on an AVX2-only CPU
+    which saturates with full-range weights (255·127·2 > 32767). A bundle should plan alike on
+    every x86 CPU it may be served on, so the bit is given up everywhere: on an AVX2-only CPU
     (AMD EPYC) one demo expert's output moved 6.4 % of its range with full-range weights
     and 0.47 % with 7-bit ones, at the same speed."""
     with _quiet():
