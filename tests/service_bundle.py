@@ -15,13 +15,17 @@ import io
 import json
 import pickle
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
 from PIL import Image
+
+if TYPE_CHECKING:
+    from fastapi.testclient import TestClient
 
 from artemis.core.config import CameraConfig
 
@@ -240,3 +244,11 @@ def bundle_files(request: pytest.FixtureRequest) -> BundleFiles:
 def scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A scene's camera JPEGs, LiDAR points and ego state on disk."""
     return scene_files(tmp_path_factory.mktemp("scene"))
+
+
+def wait_ready(client: TestClient, timeout_s: float = 60.0) -> None:
+    """Poll ``/readyz`` until the app's warm-up is done (fails after ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while client.get("/readyz").status_code != 200:
+        assert time.monotonic() < deadline, "service never became ready"
+        time.sleep(0.05)

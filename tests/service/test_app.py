@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import json
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -12,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from service_bundle import BundleFiles, plan_body, png_b64
+from service_bundle import BundleFiles, plan_body, png_b64, wait_ready
 
 from artemis.service.app import create_app
 from artemis.service.settings import ServiceSettings
@@ -20,13 +19,6 @@ from artemis.service.settings import ServiceSettings
 MAX_POINTS = 50_000
 MAX_BODY = 2 * 1024 * 1024
 MAX_SAMPLES = 4
-
-
-def wait_ready(client: TestClient, timeout_s: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while client.get("/readyz").status_code != 200:
-        assert time.monotonic() < deadline, "service never became ready"
-        time.sleep(0.05)
 
 
 @pytest.fixture(scope="module")

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import re
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 from fastapi.testclient import TestClient
-from service_bundle import BundleFiles, plan_body, poses
+from service_bundle import BundleFiles, plan_body, poses, wait_ready
 
 from artemis.service.app import create_app
 from artemis.service.settings import ServiceSettings
@@ -18,10 +17,7 @@ CLIENTS = 4
 
 
 def ready(client: TestClient) -> TestClient:
-    deadline = time.monotonic() + 60
-    while client.get("/readyz").status_code != 200:
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    wait_ready(client)
     return client
 
 

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import base64
 import json
-import time
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 from hostile_payloads import encoded, jpeg_claiming, png_claiming
-from service_bundle import BundleFiles
+from service_bundle import BundleFiles, wait_ready
 
 from artemis.service.app import create_app
 from artemis.service.decode import decode_cameras, decode_image
@@ -184,10 +183,7 @@ def test_json_media_types(content_type: str | None, ok: bool) -> None:
 def client(bundle_files: BundleFiles) -> Iterator[TestClient]:
     settings = ServiceSettings(bundle=bundle_files.bundle, threads=1, max_samples=MAX_SAMPLES)
     with TestClient(create_app(settings)) as test_client:
-        deadline = time.monotonic() + 60
-        while test_client.get("/readyz").status_code != 200:
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
+        wait_ready(test_client)
         yield test_client
 
 

@@ -6,12 +6,12 @@ import json
 import logging
 import platform
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from service_bundle import wait_ready
 
 from artemis.core.manifest import ExecutionPlan, ExecutionSpec, PrecisionSpec
 from artemis.service import execution
@@ -124,10 +124,7 @@ def test_the_service_warns_of_a_full_range_int8_decoder_without_vnni(
         caplog.at_level(logging.WARNING, logger=LOGGER_NAME),
         TestClient(create_app(settings)) as client,
     ):
-        deadline = time.monotonic() + 60
-        while client.get("/readyz").status_code != 200:  # warm-up done before the app stops
-            assert time.monotonic() < deadline, "the bundle never became ready"
-            time.sleep(0.05)
+        wait_ready(client)  # the warm-up is done before the app stops
         warnings = client.get("/model").json()["serving"]["warnings"]
     assert len(warnings) == 1 and "VNNI" in warnings[0]
     assert "re-export" in caplog.text

@@ -7,14 +7,13 @@ of 7 stacked runs, so a plain request (1 run) makes onnxruntime raise.
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
 from fault_bundles import fragile_bundle
-from service_bundle import BundleFiles, plan_body
+from service_bundle import BundleFiles, plan_body, wait_ready
 
 from artemis.service.app import create_app
 from artemis.service.logging import LOGGER_NAME
@@ -31,10 +30,7 @@ def client(
             ServiceSettings(bundle=bundle, threads=1, expert_parallelism=1, max_points=50_000)
         )
     ) as test_client:
-        deadline = time.monotonic() + 60
-        while test_client.get("/readyz").status_code != 200:
-            assert time.monotonic() < deadline, "fragile bundle never became ready"
-            time.sleep(0.05)
+        wait_ready(test_client)
         yield test_client
 
 
