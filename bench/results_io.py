@@ -8,20 +8,11 @@ import platform
 from pathlib import Path
 from typing import Any
 
-from artemis.service.execution import cpu_flags
+from artemis.service.execution import BF16_CPU_FLAGS, INT8_DOT_CPU_FLAGS, cpu_flags
 
 # The instruction sets that decide which kernels run (fp32 FMA width, int8 dot products, bf16):
 # a figure measured with AMX says nothing about a CPU with AVX2 only.
-ISA_FLAGS = (
-    "avx2",
-    "fma",
-    "avx512f",
-    "avx512_vnni",
-    "avx_vnni",
-    "avx512_bf16",
-    "amx_bf16",
-    "amx_int8",
-)
+ISA_FLAGS = ("avx2", "fma", "avx512f", *INT8_DOT_CPU_FLAGS, *BF16_CPU_FLAGS)
 
 
 def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:

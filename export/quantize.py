@@ -207,7 +207,7 @@ def quantize_decoder_int8(source: Path, target: Path) -> None:
             str(target),
             op_types_to_quantize=["MatMul"],
             per_channel=True,
-            reduce_range=True,
+            reduce_range=DECODER_INT8_WEIGHT_BITS == 7,  # 7-bit weights
             weight_type=QuantType.QInt8,
         )
     onnx.checker.check_model(str(target), full_check=True)

@@ -77,6 +77,11 @@ def cpu_has_bf16(flags: set[str] | None = None) -> bool:
     return any(flag in flags for flag in BF16_CPU_FLAGS)
 
 
+def cpu_has_int8_dot(flags: set[str] | None = None) -> bool:
+    flags = cpu_flags() if flags is None else flags
+    return any(flag in flags for flag in INT8_DOT_CPU_FLAGS)
+
+
 def int8_saturation_warning(
     precision: PrecisionSpec, flags: set[str] | None = None, machine: str | None = None
 ) -> str | None:
@@ -87,8 +92,7 @@ def int8_saturation_warning(
     if not precision.full_range_int8_decoder:
         return None
     machine = (platform.machine() if machine is None else machine).lower()
-    flags = cpu_flags() if flags is None else flags
-    if machine not in X86_MACHINES or any(flag in flags for flag in INT8_DOT_CPU_FLAGS):
+    if machine not in X86_MACHINES or cpu_has_int8_dot(flags):
         return None
     return (
         "the int8 decoder's weights use the full 8-bit range and this CPU has neither VNNI nor "
