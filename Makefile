@@ -61,9 +61,13 @@ format: $(STAMP)
 # Where this workplace's podman wrapper exists (no Docker engine), the container test needs its
 # configuration (runc, cgroupfs, ulimits); .ci/run installs podman through it first. Elsewhere
 # the container test uses docker or podman if one can run a container, and skips otherwise.
+# The suite runs in two parts: all but the `exclusive` tests spread over the cores by
+# pytest-xdist (a worker per core, each test file on one worker, so module fixtures are built
+# once), then the `exclusive` ones (latency and start-up bounds) alone on the cores.
 test: lint
 	if [ -x ../shared/tools/container-engine ]; then eval "$$(../shared/tools/container-engine env)"; fi; \
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile -m "not exclusive" && \
+	$(BIN)/python -m pytest -q -m exclusive
 
 clean:
 	rm -rf $(VENV) $(SERVE_VENV) build *.egg-info

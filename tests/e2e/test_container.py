@@ -36,7 +36,8 @@ NATIVE_SIZE = (1920, 1080)  # what a NAVSIM client sends
 MAX_ADDED_MB = 150.0  # the image may weigh at most its base + this (MB = 10^6 bytes)
 MAX_READY_S = 3.0  # from the started container to /readyz 200
 HOST_ATOL = 1e-3  # the image's onnxruntime may be another build than the host's
-pytestmark = pytest.mark.container
+# Its start-up bound (MAX_READY_S) needs quiet cores: `make test` runs it alone.
+pytestmark = [pytest.mark.container, pytest.mark.exclusive]
 
 
 def _run(*args: str, timeout: float = 900) -> subprocess.CompletedProcess[str]:

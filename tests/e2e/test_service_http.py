@@ -242,6 +242,7 @@ def test_auth(server: ServerProcess, scene_dir: Path) -> None:
         assert server.get(open_path).status_code == 200, open_path
 
 
+@pytest.mark.exclusive  # HEALTH_UNDER_LOAD_S needs the cores to itself
 def test_overload_answers_503_with_retry_after(server: ServerProcess, scene_dir: Path) -> None:
     body = plan_body(scene_dir, proposals=True, samples=MAX_SAMPLES, seed=1)
     results: list[httpx.Response] = []

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from load import overload, server_side, service_time
 from service_bundle import BundleFiles, plan_body
 from service_server import serve_until_done
@@ -23,6 +24,9 @@ DURATION_S = 12.0
 GOAL_MS = 50.0
 SERVER_P99_MS = 100.0
 CLIENT_P99_MS = 1000.0
+
+# Latency bounds under load: `make test` runs this alone on the cores.
+pytestmark = pytest.mark.exclusive
 
 
 def test_overload_is_refused_fast(
