@@ -1,7 +1,8 @@
 """Training checkpoints: everything needed to resume, and the resolved config to rebuild the model.
 
 A checkpoint is a ``torch.save`` dict with the keys :data:`REQUIRED_KEYS` (plus optional
-``train_config``). Every value is a tensor or a plain Python container, so it loads with
+``train_config``); a weights-only checkpoint (the shipped ``bundles/*.pt``) keeps only
+:data:`WEIGHTS_KEYS` of them and serves to rebuild, evaluate or fine-tune a model, not to resume. Every value is a tensor or a plain Python container, so it loads with
 ``torch.load(weights_only=True)``: a checkpoint file cannot run code when opened. Writes are
 atomic (temporary file, then rename) so an interrupted save never corrupts the last checkpoint.
 """
@@ -31,6 +32,8 @@ REQUIRED_KEYS: tuple[str, ...] = (
     "rng",
     "seed",
 )
+
+WEIGHTS_KEYS: tuple[str, ...] = ("config", "model")
 
 FILE_MODE = 0o644
 
@@ -116,7 +119,18 @@ def save_checkpoint(
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read and check a checkpoint; errors name the file and what is wrong."""
+    """Read and check a training checkpoint (resumable); errors name the file and what is wrong."""
+    return _read(path, map_location, REQUIRED_KEYS)
+
+
+def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a training or a weights-only checkpoint: at least its config and state dict."""
+    return _read(path, map_location, WEIGHTS_KEYS)
+
+
+def _read(
+    path: str | Path, map_location: str | torch.device, required: tuple[str, ...]
+) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
@@ -126,7 +140,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise CheckpointError(f"checkpoint {path} is unreadable or truncated ({exc})") from exc
     if not isinstance(payload, dict):
         raise CheckpointError(f"checkpoint {path} is not a checkpoint dict")
-    missing = [k for k in REQUIRED_KEYS if k not in payload]
+    missing = [k for k in required if k not in payload]
     if missing:
         raise CheckpointError(f"checkpoint {path} lacks {missing}")
     return payload
@@ -142,8 +156,9 @@ def build_model(config: ArtemisConfig) -> nn.Module:
 def load_model(
     path: str | Path, map_location: str | torch.device = "cpu"
 ) -> tuple[nn.Module, ArtemisConfig]:
-    """Rebuild the model from the checkpoint's stored config and load its weights (eval mode)."""
-    payload = load_checkpoint(path, map_location)
+    """Rebuild the model from the checkpoint's stored config and load its weights (eval mode);
+    a weights-only checkpoint will do."""
+    payload = load_weights(path, map_location)
     config = ArtemisConfig.from_dict(payload["config"])
     model = build_model(config)
     try:

@@ -193,6 +193,15 @@ class ArtemisConfig:
         return replace(self, **changes)
 
 
+def same_but_camera_size(a: ArtemisConfig, b: ArtemisConfig) -> bool:
+    """Whether two configs are equal once ``a`` takes ``b``'s camera input width and height
+    (the parameters do not depend on them: see the training loop's ``--init-from``)."""
+    camera = replace(
+        a.features.camera, width=b.features.camera.width, height=b.features.camera.height
+    )
+    return a.replace(features=replace(a.features, camera=camera)) == b
+
+
 def paper_config() -> ArtemisConfig:
     """The paper's model: ResNet-34 branches, 1024×256 camera, 256×256 LiDAR, d_model 256."""
     return ArtemisConfig(name="paper")

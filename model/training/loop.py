@@ -28,11 +28,12 @@ from artemis.model.checkpoint import (
     build_model,
     capture_rng,
     load_checkpoint,
+    load_weights,
     restore_rng,
     save_checkpoint,
     unwrap,
 )
-from artemis.model.config import ArtemisConfig
+from artemis.model.config import ArtemisConfig, same_but_camera_size
 from artemis.model.data.dataset import Batch, make_loader, move_batch, split_batch
 from artemis.model.training.config import STAGES, TrainConfig
 from artemis.model.training.distributed import DistContext, gather_objects, mean_over_ranks
@@ -60,13 +61,18 @@ def seed_everything(seed: int, deterministic: bool) -> None:
 
 
 def load_initial_weights(model: nn.Module, config: ArtemisConfig, path: str | Path) -> None:
-    """Start from another run's weights (fine-tuning); its optimizer, schedule and data
-    position are not taken: this run's stages start afresh. The model configs must match."""
-    payload = load_checkpoint(path)
-    if payload["config"] != config.to_dict():
+    """Start from another run's weights (fine-tuning), a training or a weights-only checkpoint;
+    its optimizer, schedule and data position are not taken: this run's stages start afresh.
+
+    The model configs must match except for the camera input size: the image branch is
+    convolutional and pools to fixed anchors, so the same weights fit a larger input, and
+    fine-tuning at a higher resolution than the first training is the FixRes recipe.
+    """
+    payload = load_weights(path)
+    if not same_but_camera_size(ArtemisConfig.from_dict(payload["config"]), config):
         raise ValueError(
             f"--init-from {path}: its model config differs from this run's --config; "
-            "fine-tuning needs the same architecture"
+            "fine-tuning needs the same architecture (only the camera input size may change)"
         )
     model.load_state_dict(payload["model"])
 

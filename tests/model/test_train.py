@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -145,6 +146,36 @@ def test_init_from_fine_tunes_another_runs_weights(cache: Path, tmp_path: Path) 
         Trainer(
             CONFIG.replace(name="other"), tune, train_set, tmp_path / "x", init_distributed("cpu")
         )
+
+
+def test_init_from_a_weights_only_checkpoint_at_a_larger_camera_size(
+    cache: Path, tmp_path: Path
+) -> None:
+    """The shipped ``bundles/*.pt`` keep only config and weights; the image branch's weights
+    fit a larger camera input, so a fine-tune may raise the resolution and nothing else."""
+    make_trainer(cache, tmp_path / "base", TRAIN.replace(steps_e2e=0)).run()
+    full = load_checkpoint(tmp_path / "base/checkpoints/last.pt")
+    slim = tmp_path / "slim.pt"
+    torch.save({k: full[k] for k in ("config", "model", "seed")}, slim)
+    with pytest.raises(CheckpointError, match="lacks"):
+        load_checkpoint(slim)
+    model, config = load_model(slim)
+    assert config == CONFIG and not model.training
+    camera = replace(CONFIG.features.camera, width=384, height=96)
+    larger = CONFIG.replace(features=replace(CONFIG.features, camera=camera))
+    big_cache = tmp_path / "cache-384"
+    write_random_cache(big_cache, "train", larger.features, 4, seed=3)
+    tune = TRAIN.replace(steps_perception=0, steps_e2e=1, init_from=str(slim))
+    train_set = CachedDataset(big_cache, "train", larger.features)
+    trainer = Trainer(larger, tune, train_set, tmp_path / "tune", init_distributed("cpu"))
+    start = trainer.model.state_dict()
+    assert all(torch.equal(start[k], v) for k, v in full["model"].items())
+    trainer.run()
+    tuned = load_checkpoint(tmp_path / "tune/checkpoints/end_to_end.pt")
+    assert tuned["config"]["features"]["camera"]["width"] == 384
+    wider_net = larger.replace(perception=replace(larger.perception, image_anchors=(4, 16)))
+    with pytest.raises(ValueError, match="only the camera input size may change"):
+        Trainer(wider_net, tune, train_set, tmp_path / "x", init_distributed("cpu"))
 
 
 def test_checkpoint_errors_name_the_file(tmp_path: Path) -> None:
