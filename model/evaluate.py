@@ -1,11 +1,11 @@
 """``artemis eval``: PDMS / EPDMS of a planner on a NAVSIM-format split.
 
-Exactly one planner source: ``--planner`` (constant-velocity, human, pdm-closed: torch-free,
-run inside the scoring workers; ego-mlp: trained on ``--train-split``, default the evaluated
-split), ``--trajectories FILE`` ({token: [[x, y, heading] × 8]}, current ego frame),
-``--checkpoint FILE`` (the PyTorch ARTEMIS model), ``--bundle DIR`` (onnxruntime, as the
-service runs it) or ``--url URL`` (a running service, through the artemis_client SDK). Model
-planners plan every token first in this process; the poses are then scored in parallel.
+Exactly one planner source: ``--planner`` (constant-velocity, constant-turn-rate, human,
+pdm-closed: torch-free, run inside the scoring workers; ego-mlp: trained on ``--train-split``,
+default the evaluated split), ``--trajectories FILE`` ({token: [[x, y, heading] × 8]}, current
+ego frame), ``--checkpoint FILE`` (the PyTorch ARTEMIS model), ``--bundle DIR`` (onnxruntime,
+as the service runs it) or ``--url URL`` (a running service, through the artemis_client SDK).
+Model planners plan every token first in this process; the poses are then scored in parallel.
 ``--checkpoint`` also writes each token's routing (the experts that ran and the router's
 softmax per step) to ``routing.json``; ``--force-expert K`` plans with private expert K alone
 (no retraining).

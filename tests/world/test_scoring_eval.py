@@ -23,6 +23,7 @@ from artemis.world.scoring.planners import (
     TrajectoriesPlanner,
     TrajectoryError,
     builtin_planner,
+    constant_turn_rate_poses,
     constant_velocity_poses,
     write_trajectories,
 )
@@ -110,3 +111,30 @@ def test_trajectory_file_errors_name_the_problem(navsim_micro, cache_dir, loader
     with pytest.warns(UserWarning, match=r"1 token\(s\) are not in the evaluated split.*feedbeef"):
         _, result = _run(navsim_micro, extra, cache_dir)
     assert result.summary["tokens_not_in_split"] == ["feedbeef"]
+
+
+def test_constant_turn_rate_keeps_speed_and_yaw_rate_on_an_arc() -> None:
+    speed, radius = 10.0, 50.0
+    poses = constant_turn_rate_poses(speed, speed / radius, CFG)
+    t = np.arange(1, 9) * CFG.trajectory_interval
+    assert np.allclose(np.hypot(poses[:, 0], poses[:, 1] - radius), radius)
+    assert np.allclose(poses[:, 2], speed * t / radius)
+    assert poses[-1, 1] > 0  # a positive yaw rate turns left (+y)
+    assert np.allclose(
+        constant_turn_rate_poses(speed, 0.0, CFG), constant_velocity_poses(speed, CFG)
+    )
+    right = constant_turn_rate_poses(speed, -speed / radius, CFG)
+    assert np.allclose(right[:, 1], -poses[:, 1]) and np.allclose(right[:, 0], poses[:, 0])
+
+
+def test_constant_turn_rate_scores_the_split(navsim_micro, cache_dir, loader):
+    """Yaw rate from the ego status (a_y / |v|), every token scored."""
+    planner = builtin_planner("constant-turn-rate", CFG)
+    for token in loader.tokens:
+        velocity, acceleration, _ = (scene := loader.get_scene(token)).ego_status()
+        speed = float(np.hypot(*velocity))
+        yaw_rate = acceleration[1] / speed if speed >= 1.0 else 0.0
+        expected = constant_turn_rate_poses(speed, yaw_rate, CFG)
+        assert np.allclose(planner.plan(scene, None), expected)
+    _, result = _run(navsim_micro, planner, cache_dir)
+    assert result.summary["valid"] == len(loader.tokens)

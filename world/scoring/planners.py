@@ -1,4 +1,5 @@
-"""Torch-free planners the evaluator runs: constant velocity, human, PDM-Closed, a file.
+"""Torch-free planners the evaluator runs: constant velocity, constant turn rate, human,
+PDM-Closed, a file.
 
 A planner maps (scene, metric cache) to 8 poses ``[x, y, heading]`` in the current ego frame,
 0.5 s apart. Planners here are picklable so scoring workers can run them.
@@ -44,6 +45,35 @@ class ConstantVelocityPlanner:
 def constant_velocity_poses(speed: float, cfg: ScoringConfig) -> np.ndarray:
     steps = np.arange(1, cfg.trajectory_poses + 1) * cfg.trajectory_interval
     return np.column_stack([steps * speed, np.zeros_like(steps), np.zeros_like(steps)])
+
+
+class ConstantTurnRatePlanner:
+    """CTRV: the current speed and yaw rate held for the horizon, the yaw rate from the ego
+    status alone as ``ω = a_y / |v|`` (lateral acceleration over speed; straight below
+    ``MIN_SPEED``). The kinematic reference for what a planner adds beyond its ego-status
+    input in curves: it knows the current curvature but not the road ahead."""
+
+    name = "constant-turn-rate"
+    MIN_SPEED = 1.0
+
+    def __init__(self, cfg: ScoringConfig):
+        self.cfg = cfg
+
+    def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
+        velocity, acceleration, _ = scene.ego_status()
+        speed = float(np.hypot(*velocity[:2]))
+        yaw_rate = float(acceleration[1]) / speed if speed >= self.MIN_SPEED else 0.0
+        return constant_turn_rate_poses(speed, yaw_rate, self.cfg)
+
+
+def constant_turn_rate_poses(speed: float, yaw_rate: float, cfg: ScoringConfig) -> np.ndarray:
+    """Poses on the arc of radius ``speed / yaw_rate`` (the straight line when ``yaw_rate`` is 0)."""
+    t = np.arange(1, cfg.trajectory_poses + 1) * cfg.trajectory_interval
+    heading = yaw_rate * t
+    if abs(yaw_rate) < 1e-9:
+        return constant_velocity_poses(speed, cfg)
+    radius = speed / yaw_rate
+    return np.column_stack([radius * np.sin(heading), radius * (1 - np.cos(heading)), heading])
 
 
 class HumanPlanner:
@@ -145,6 +175,7 @@ class TrajectoriesPlanner:
 
 BUILTIN = {
     "constant-velocity": ConstantVelocityPlanner,
+    "constant-turn-rate": ConstantTurnRatePlanner,
     "human": HumanPlanner,
     "pdm-closed": PDMClosedPlanner,
 }
