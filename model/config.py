@@ -151,6 +151,8 @@ class LossConfig:
     learned σ² that starts metres wide) the means barely learned in the demo run and the
     refinement alone carried the plan, straight ahead; supervising every stage's output is
     also what DiffusionDrive does for its decoder layers. 0 keeps the paper's single L1.
+    ``pose_l1_weights`` (paper silent): weights of x, y and heading in the trajectory L1s,
+    scaled to mean 1 so ``trajectory`` keeps its meaning; (1, 1, 1) is the paper's plain L1.
     """
 
     perception: LossWeights = field(
@@ -164,6 +166,14 @@ class LossConfig:
     hungarian_class_cost: float = 10.0
     hungarian_box_cost: float = 1.0
     initial_trajectory_l1: float = 1.0
+    pose_l1_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if len(self.pose_l1_weights) != 3 or min(self.pose_l1_weights) <= 0:
+            raise ValueError(
+                f"loss.pose_l1_weights: 3 positive weights (x, y, heading), got "
+                f"{self.pose_l1_weights}"
+            )
 
 
 @dataclass(frozen=True)
@@ -193,13 +203,13 @@ class ArtemisConfig:
         return replace(self, **changes)
 
 
-def same_but_camera_size(a: ArtemisConfig, b: ArtemisConfig) -> bool:
-    """Whether two configs are equal once ``a`` takes ``b``'s camera input width and height
-    (the parameters do not depend on them: see the training loop's ``--init-from``)."""
+def same_architecture(a: ArtemisConfig, b: ArtemisConfig) -> bool:
+    """Whether ``b`` can start from ``a``'s weights: equal configs once ``a`` takes ``b``'s camera
+    input size and losses (neither changes a parameter; see the training loop's ``--init-from``)."""
     camera = replace(
         a.features.camera, width=b.features.camera.width, height=b.features.camera.height
     )
-    return a.replace(features=replace(a.features, camera=camera)) == b
+    return a.replace(features=replace(a.features, camera=camera), loss=b.loss) == b
 
 
 def paper_config() -> ArtemisConfig:

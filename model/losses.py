@@ -103,9 +103,13 @@ def bev_semantic_loss(logits: Tensor, target: Tensor) -> Tensor:
     return F.cross_entropy(logits, target.long())
 
 
-def trajectory_l1(prediction: Tensor, target: Tensor) -> Tensor:
-    """Mean L1 over poses and (x, y, heading), as Transfuser (heading not wrapped)."""
-    return F.l1_loss(prediction, target)
+def trajectory_l1(
+    prediction: Tensor, target: Tensor, weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+) -> Tensor:
+    """Mean L1 over poses and (x, y, heading), as Transfuser (heading not wrapped); ``weights``
+    scale the three coordinates (normalised to mean 1, so (1, 1, 1) is the plain mean)."""
+    scale = prediction.new_tensor(weights)
+    return ((prediction - target).abs() * (scale / scale.mean())).mean()
 
 
 def gaussian_nll(mu: Tensor, sigma: Tensor, target: Tensor, heading_index: int = 2) -> Tensor:
@@ -180,10 +184,12 @@ class ArtemisLoss(nn.Module):
             shape = tuple(gt_traj.shape)
         if w.trajectory:
             final = _prediction(predictions, "trajectory", shape)
-            l1 = trajectory_l1(final, gt_traj)
+            pose_weights = self.config.pose_l1_weights
+            l1 = trajectory_l1(final, gt_traj, pose_weights)
             if self.config.initial_trajectory_l1:
                 mu = _prediction(predictions, "mu", shape)
-                l1 = l1 + self.config.initial_trajectory_l1 * trajectory_l1(mu, gt_traj)
+                initial = trajectory_l1(mu, gt_traj, pose_weights)
+                l1 = l1 + self.config.initial_trajectory_l1 * initial
             terms["trajectory"] = (w.trajectory, l1)
         if w.nll:
             mu = _prediction(predictions, "mu", shape)

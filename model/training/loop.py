@@ -33,7 +33,7 @@ from artemis.model.checkpoint import (
     save_checkpoint,
     unwrap,
 )
-from artemis.model.config import ArtemisConfig, same_but_camera_size
+from artemis.model.config import ArtemisConfig, same_architecture
 from artemis.model.data.dataset import Batch, make_loader, move_batch, split_batch
 from artemis.model.training.config import STAGES, TrainConfig
 from artemis.model.training.distributed import DistContext, gather_objects, mean_over_ranks
@@ -64,15 +64,16 @@ def load_initial_weights(model: nn.Module, config: ArtemisConfig, path: str | Pa
     """Start from another run's weights (fine-tuning), a training or a weights-only checkpoint;
     its optimizer, schedule and data position are not taken: this run's stages start afresh.
 
-    The model configs must match except for the camera input size: the image branch is
-    convolutional and pools to fixed anchors, so the same weights fit a larger input, and
-    fine-tuning at a higher resolution than the first training is the FixRes recipe.
+    The model configs must match except for the losses and the camera input size: the image
+    branch is convolutional and pools to fixed anchors, so the same weights fit a larger input,
+    and fine-tuning at a higher resolution than the first training is the FixRes recipe.
     """
     payload = load_weights(path)
-    if not same_but_camera_size(ArtemisConfig.from_dict(payload["config"]), config):
+    if not same_architecture(ArtemisConfig.from_dict(payload["config"]), config):
         raise ValueError(
             f"--init-from {path}: its model config differs from this run's --config; "
-            "fine-tuning needs the same architecture (only the camera input size may change)"
+            "fine-tuning needs the same architecture (only the losses and the camera input size may "
+            "change)"
         )
     model.load_state_dict(payload["model"])
 

@@ -17,6 +17,7 @@ from artemis.model.losses import (
     gaussian_nll,
     hungarian_cost,
     hungarian_match,
+    trajectory_l1,
     wrap_angle,
 )
 
@@ -170,6 +171,24 @@ def test_initial_trajectory_l1_is_configurable() -> None:
     assert with_initial(predictions, targets)[1]["trajectory"] == pytest.approx(0.2, rel=1e-5)
     default = ArtemisLoss(LossConfig(), "end_to_end")(predictions, targets)[1]["trajectory"]
     assert default == pytest.approx(0.4, rel=1e-5)
+
+
+def test_pose_l1_weights_scale_the_coordinates_at_mean_one() -> None:
+    predictions, targets = perfect_batch()
+    predictions["trajectory"] = predictions["trajectory"] + torch.tensor([0.0, 0.3, 0.0])
+    predictions["mu"] = predictions["trajectory"]
+    plain = ArtemisLoss(replace(LossConfig(), initial_trajectory_l1=0.0), "end_to_end")
+    lateral = ArtemisLoss(
+        replace(LossConfig(), initial_trajectory_l1=0.0, pose_l1_weights=(1.0, 4.0, 1.0))
+    )
+    assert plain(predictions, targets)[1]["trajectory"] == pytest.approx(0.1, rel=1e-5)
+    # weights (1, 4, 1) at mean 1 are (0.5, 2, 0.5): the lateral error counts 2x
+    assert lateral(predictions, targets)[1]["trajectory"] == pytest.approx(0.2, rel=1e-5)
+    assert trajectory_l1(predictions["trajectory"], targets["trajectory"]) == pytest.approx(
+        F.l1_loss(predictions["trajectory"], targets["trajectory"]).item()
+    )
+    with pytest.raises(ValueError, match="3 positive weights"):
+        replace(LossConfig(), pose_l1_weights=(1.0, 0.0, 1.0))
 
 
 def test_gaussian_nll_wraps_heading_and_matches_torch() -> None:

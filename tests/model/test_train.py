@@ -148,11 +148,12 @@ def test_init_from_fine_tunes_another_runs_weights(cache: Path, tmp_path: Path) 
         )
 
 
-def test_init_from_a_weights_only_checkpoint_at_a_larger_camera_size(
+def test_init_from_a_weights_only_checkpoint_at_a_larger_camera_size_and_other_losses(
     cache: Path, tmp_path: Path
 ) -> None:
     """The shipped ``bundles/*.pt`` keep only config and weights; the image branch's weights
-    fit a larger camera input, so a fine-tune may raise the resolution and nothing else."""
+    fit a larger camera input, so a fine-tune may raise the resolution (and change the losses),
+    nothing else."""
     make_trainer(cache, tmp_path / "base", TRAIN.replace(steps_e2e=0)).run()
     full = load_checkpoint(tmp_path / "base/checkpoints/last.pt")
     slim = tmp_path / "slim.pt"
@@ -162,7 +163,8 @@ def test_init_from_a_weights_only_checkpoint_at_a_larger_camera_size(
     model, config = load_model(slim)
     assert config == CONFIG and not model.training
     camera = replace(CONFIG.features.camera, width=384, height=96)
-    larger = CONFIG.replace(features=replace(CONFIG.features, camera=camera))
+    lateral = replace(CONFIG.loss, pose_l1_weights=(1.0, 3.0, 1.0))
+    larger = CONFIG.replace(features=replace(CONFIG.features, camera=camera), loss=lateral)
     big_cache = tmp_path / "cache-384"
     write_random_cache(big_cache, "train", larger.features, 4, seed=3)
     tune = TRAIN.replace(steps_perception=0, steps_e2e=1, init_from=str(slim))
@@ -173,8 +175,9 @@ def test_init_from_a_weights_only_checkpoint_at_a_larger_camera_size(
     trainer.run()
     tuned = load_checkpoint(tmp_path / "tune/checkpoints/end_to_end.pt")
     assert tuned["config"]["features"]["camera"]["width"] == 384
+    assert tuned["config"]["loss"]["pose_l1_weights"] == (1.0, 3.0, 1.0)
     wider_net = larger.replace(perception=replace(larger.perception, image_anchors=(4, 16)))
-    with pytest.raises(ValueError, match="only the camera input size may change"):
+    with pytest.raises(ValueError, match="only the losses and the camera input size may"):
         Trainer(wider_net, tune, train_set, tmp_path / "x", init_distributed("cpu"))
 
 
