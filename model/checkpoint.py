@@ -2,7 +2,8 @@
 
 A checkpoint is a ``torch.save`` dict with the keys :data:`REQUIRED_KEYS` (plus optional
 ``train_config``); a weights-only checkpoint (the shipped ``bundles/*.pt``) keeps only
-:data:`WEIGHTS_KEYS` of them and serves to rebuild, evaluate or fine-tune a model, not to resume. Every value is a tensor or a plain Python container, so it loads with
+:data:`WEIGHTS_KEYS` of them and serves to rebuild, evaluate or fine-tune a model, not to
+resume. Every value is a tensor or a plain Python container, so it loads with
 ``torch.load(weights_only=True)``: a checkpoint file cannot run code when opened. Writes are
 atomic (temporary file, then rename) so an interrupted save never corrupts the last checkpoint.
 """

@@ -69,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     for layout in [*layouts, "all"]:
         subset = [t for t in tokens if layout == "all" or labels[t]["layout"] == layout]
         result[layout] = {name: lateral_errors(human, plan, subset) for name, plan in plans.items()}
-    print(
-        f"{'layout':<12}{'planner':<16}{'tokens':>7}{'|dy| 2 s':>10}{'|dy| 4 s':>10}{'ratio 4 s':>11}"
-    )
+    header = f"{'layout':<12}{'planner':<16}{'tokens':>7}"
+    print(header + f"{'|dy| 2 s':>10}{'|dy| 4 s':>10}{'ratio 4 s':>11}")
     for layout, rows in result.items():
         for name, row in rows.items():
             ratio = row.get("dy_ratio_4s", float("nan"))

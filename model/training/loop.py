@@ -72,8 +72,8 @@ def load_initial_weights(model: nn.Module, config: ArtemisConfig, path: str | Pa
     if not same_architecture(ArtemisConfig.from_dict(payload["config"]), config):
         raise ValueError(
             f"--init-from {path}: its model config differs from this run's --config; "
-            "fine-tuning needs the same architecture (only the losses and the camera input size may "
-            "change)"
+            "fine-tuning needs the same architecture (only the losses and the camera input "
+            "size may change)"
         )
     model.load_state_dict(payload["model"])
 

@@ -67,7 +67,7 @@ class ConstantTurnRatePlanner:
 
 
 def constant_turn_rate_poses(speed: float, yaw_rate: float, cfg: ScoringConfig) -> np.ndarray:
-    """Poses on the arc of radius ``speed / yaw_rate`` (the straight line when ``yaw_rate`` is 0)."""
+    """Poses on the arc of radius ``speed / yaw_rate`` (straight ahead when ``yaw_rate`` is 0)."""
     t = np.arange(1, cfg.trajectory_poses + 1) * cfg.trajectory_interval
     heading = yaw_rate * t
     if abs(yaw_rate) < 1e-9:
