@@ -2,25 +2,20 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+from script_loader import load_script
 
 from artemis.model.evaluate import main as eval_main
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.generate import generate_split
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "lateral_errors.py"
 SPLIT = "bends"
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("lateral_errors", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+lateral = load_script("lateral_errors")
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +37,7 @@ def test_human_is_exact_and_straight_ahead_never_turns(evals, tmp_path: Path, ca
     out = tmp_path / "lateral.json"
     args = ["--data", str(root), "--split", SPLIT, "--out", str(out)]
     args += [f"--eval={name}={folder}" for name, folder in folders.items()]
-    assert _script().main(args) == 0
+    assert lateral.main(args) == 0
     assert "curve" in capsys.readouterr().out
     result = json.loads(out.read_text())["by_layout"]
     assert set(result) >= {"curve", "all"}

@@ -3,13 +3,13 @@ the per-row JSON with its commands, resuming, and the report."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from script_loader import load_script
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "paper_tables.py"
@@ -72,13 +72,7 @@ def test_rows_train_score_resume_and_report(tmp_path: Path) -> None:
 
 
 def test_the_steps_row_doubles_both_stages() -> None:
-    spec = importlib.util.spec_from_file_location("paper_tables", SCRIPT)
-    tables = importlib.util.module_from_spec(spec)
-    sys.modules["paper_tables"] = tables  # its dataclasses look their module up
-    try:
-        spec.loader.exec_module(tables)
-    finally:
-        del sys.modules["paper_tables"]
+    tables = load_script("paper_tables")
     base, doubled = (
         tables.ROWS["main-artemis-s0"].schedule,
         tables.ROWS["data-2x-steps-s0"].schedule,
