@@ -25,7 +25,6 @@ from artemis.world.navsim.scene import SceneLoader
 from artemis.world.scoring.breakdown import split_token_labels
 from artemis.world.scoring.evaluate import NAVTEST_FILTER
 
-HORIZON_INDEX = 7  # the 8th pose: 4 s at 0.5 s
 BATCH = 32
 VARIANTS = ("as_is", "camera_blank", "lidar_empty", "both_blank")
 
@@ -41,17 +40,20 @@ def blanked(camera: torch.Tensor, lidar: torch.Tensor, variant: str) -> tuple[to
 
 @torch.no_grad()
 def errors_at_horizon(model, config, scenes: list) -> dict[str, dict[str, float]]:
-    """Mean |Δy| and |Δx| at 4 s per variant over ``scenes``."""
-    human = np.stack([s.ego_future_trajectory(HORIZON_INDEX + 1) for s in scenes])
-    out = {}
-    for variant in VARIANTS:
-        planned = []
-        for i in range(0, len(scenes), BATCH):
-            feats = [compute_features(s, config.features) for s in scenes[i : i + BATCH]]
-            batch = {k: torch.as_tensor(np.stack([f[k] for f in feats])) for k in feats[0]}
+    """Mean |Δy| and |Δx| at the last pose (4 s) per variant over ``scenes``."""
+    last = config.features.trajectory.num_poses - 1
+    human = np.stack([s.ego_future_trajectory(last + 1) for s in scenes])[:, last, :2]
+    planned: dict[str, list[np.ndarray]] = {v: [] for v in VARIANTS}
+    for i in range(0, len(scenes), BATCH):
+        feats = [compute_features(s, config.features) for s in scenes[i : i + BATCH]]
+        batch = {k: torch.as_tensor(np.stack([f[k] for f in feats])) for k in feats[0]}
+        for variant in VARIANTS:
             camera, lidar = blanked(batch["camera"], batch["lidar"], variant)
-            planned.append(model(camera, lidar, batch["status"])["trajectory"].double().numpy())
-        delta = np.abs(np.concatenate(planned)[:, HORIZON_INDEX, :2] - human[:, HORIZON_INDEX, :2])
+            plan = model(camera, lidar, batch["status"])["trajectory"]
+            planned[variant].append(plan[:, last, :2].double().numpy())
+    out = {}
+    for variant, poses in planned.items():
+        delta = np.abs(np.concatenate(poses) - human)
         out[variant] = {
             "abs_dy_4s_m": float(delta[:, 1].mean()),
             "abs_dx_4s_m": float(delta[:, 0].mean()),

@@ -20,16 +20,21 @@ import numpy as np
 
 from artemis.world.navsim.scene import SceneLoader
 from artemis.world.scoring.breakdown import split_token_labels
+from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.evaluate import NAVTEST_FILTER
 
 HORIZONS_S = (2.0, 4.0)
-INTERVAL_S = 0.5
 MIN_OFFSET_M = 1.0
+SCORING = ScoringConfig()
 
 
 def planned_poses(eval_dir: Path) -> dict[str, np.ndarray]:
     tokens = json.loads((eval_dir / "results.json").read_text())["tokens"]
     return {t: np.asarray(row["trajectory"], dtype=float) for t, row in tokens.items()}
+
+
+def pose_index(horizon_s: float) -> int:
+    return round(horizon_s / SCORING.trajectory_interval) - 1
 
 
 def lateral_errors(
@@ -38,11 +43,11 @@ def lateral_errors(
     """Mean |Δy| at each horizon and the mean planned/human y ratio at the last one."""
     out: dict[str, float] = {"tokens": len(tokens)}
     for horizon in HORIZONS_S:
-        i = round(horizon / INTERVAL_S) - 1
+        i = pose_index(horizon)
         out[f"abs_dy_{horizon:g}s_m"] = float(
             np.mean([abs(plans[t][i, 1] - human[t][i, 1]) for t in tokens])
         )
-    last = round(HORIZONS_S[-1] / INTERVAL_S) - 1
+    last = pose_index(HORIZONS_S[-1])
     turning = [t for t in tokens if abs(human[t][last, 1]) >= MIN_OFFSET_M]
     out["turning_tokens"] = len(turning)
     if turning:
@@ -63,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     labels = split_token_labels(args.data, args.split, NAVTEST_FILTER)
     tokens = sorted(set.intersection(*(set(p) for p in plans.values())))
     loader = SceneLoader(args.data, args.split, NAVTEST_FILTER)
-    human = {t: loader.get_scene(t).ego_future_trajectory(8) for t in tokens}
+    human = {t: loader.get_scene(t).ego_future_trajectory(SCORING.trajectory_poses) for t in tokens}
     layouts = sorted({labels[t]["layout"] for t in tokens})
     result: dict[str, dict[str, dict[str, float]]] = {}
     for layout in [*layouts, "all"]:
