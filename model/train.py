@@ -55,6 +55,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="data-loader workers per rank")
     p.add_argument("--seed", type=int, default=None, help=f"default {d.seed}")
     p.add_argument(
+        "--acceleration-dropout",
+        type=float,
+        default=None,
+        help="probability per sample of zeroing the ego acceleration in the status (default 0)",
+    )
+    p.add_argument(
         "--val-pdms",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -89,6 +95,7 @@ def train_config_from_args(args: argparse.Namespace) -> TrainConfig:
         "checkpoint_every": args.checkpoint_every,
         "num_workers": args.workers,
         "seed": args.seed,
+        "acceleration_dropout": args.acceleration_dropout,
         "init_from": args.init_from,
     }
     if args.no_progress:

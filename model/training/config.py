@@ -9,6 +9,8 @@ end-to-end stage. Where the paper is silent:
 * **Optimizer per stage.** A fresh AdamW at each stage start, for the same reason.
 * **Gradient clipping** at global norm ``grad_clip_norm`` (0 disables): the NLL term of the
   Gaussian head spikes when σ is small early in the end-to-end stage.
+* **Ego-acceleration dropout** (``acceleration_dropout``, default off): the probability that a
+  training sample's status loses its acceleration (``artemis.model.training.augment``).
 * **Batch size** is global (all ranks and micro-batches together) so a run's optimisation does
   not depend on the number of devices; ``grad_accum`` splits each rank's share further.
 """
@@ -49,6 +51,8 @@ class TrainConfig:
     val_max_batches: int = 0
     checkpoint_every: int = 250
     progress: bool = True
+    #: Probability per training sample of zeroing the ego acceleration in its status.
+    acceleration_dropout: float = 0.0
     #: Fine-tuning: the checkpoint whose weights the run starts from (its stages start afresh).
     init_from: str | None = None
 
@@ -67,6 +71,7 @@ class TrainConfig:
             "val_every": self.val_every >= 0,
             "val_max_batches": self.val_max_batches >= 0,
             "checkpoint_every": self.checkpoint_every >= 0,
+            "acceleration_dropout": 0.0 <= self.acceleration_dropout <= 1.0,
             "schedule": self.schedule in ("cosine", "constant"),
             "device": self.device in ("cpu", "cuda"),
         }

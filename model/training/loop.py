@@ -35,6 +35,7 @@ from artemis.model.checkpoint import (
 )
 from artemis.model.config import ArtemisConfig, same_architecture
 from artemis.model.data.dataset import Batch, make_loader, move_batch, split_batch
+from artemis.model.training.augment import drop_ego_acceleration, step_generator
 from artemis.model.training.config import STAGES, TrainConfig
 from artemis.model.training.distributed import DistContext, gather_objects, mean_over_ranks
 from artemis.model.training.metrics import MetricsLog
@@ -257,6 +258,7 @@ class Trainer:
         """One optimizer step over this rank's share of a global batch."""
         optimizer = stage.optimizer
         optimizer.zero_grad(set_to_none=True)
+        batch = self._augment(batch)
         micro = split_batch(batch, self.cfg.grad_accum)
         sums: dict[str, float] = {}
         for j, part in enumerate(micro):
@@ -285,6 +287,16 @@ class Trainer:
         optimizer.step()
         stage.scheduler.step()
         return sums
+
+    def _augment(self, batch: Batch) -> Batch:
+        """The training-only input augmentation of one batch (see ``augment``)."""
+        if self.cfg.acceleration_dropout == 0.0:
+            return batch
+        generator = step_generator(self.cfg.seed, self.step, self.ctx.rank)
+        status = drop_ego_acceleration(
+            batch["features"]["status"], self.cfg.acceleration_dropout, generator
+        )
+        return {**batch, "features": {**batch["features"], "status": status}}
 
     def _should_stop(self) -> bool:
         flag = torch.tensor([float(self._stop_requested)], device=self.ctx.device)
