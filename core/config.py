@@ -106,6 +106,7 @@ BEV_CLASS_NAMES: tuple[str, ...] = (
     "pedestrian",
 )
 STATUS_DIM = 8  # driving command one-hot (4) + velocity (2) + acceleration (2)
+STATUS_VELOCITY = slice(4, 6)  # the ego velocity (x, y) within the status vector
 STATUS_ACCELERATION = slice(6, 8)  # the ego acceleration (x, y) within the status vector
 DRIVING_COMMANDS: tuple[str, ...] = ("left", "straight", "right", "unknown")
 

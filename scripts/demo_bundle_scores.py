@@ -16,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from artemis.core.config import STATUS_VELOCITY
 from artemis.model.config import ArtemisConfig
 from artemis.model.data.dataset import CachedDataset
-
-VELOCITY = slice(4, 6)  # ego status: command one-hot (4), velocity (2), acceleration (2)
 
 
 def open_loop_errors(
@@ -37,7 +36,7 @@ def open_loop_errors(
     errors: dict[str, list[np.ndarray]] = {"cv": [], "artemis": []}
     for i in range(len(dataset)):
         sample = dataset[i]
-        speed = float(np.linalg.norm(sample["status"][VELOCITY].numpy()))
+        speed = float(np.linalg.norm(sample["status"][STATUS_VELOCITY].numpy()))
         target = sample["trajectory"].numpy()[:, :2]
         plan = np.stack([times * speed, np.zeros_like(times)], axis=1)
         errors["cv"].append(np.linalg.norm(plan - target, axis=1))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from artemis.core.config import FeatureConfig
+from artemis.core.config import STATUS_ACCELERATION, STATUS_VELOCITY, FeatureConfig
 from artemis.model.data.store import Manifest, SplitRecord, cache_dir, entry_relpath, write_entry
 
 RANDOM_LOG = "random-log"
@@ -32,8 +32,8 @@ def random_entry(
     trajectory = np.stack([speed * t, 0.5 * curvature * (speed * t) ** 2, heading], axis=-1)
     status = np.zeros(8, np.float32)
     status[command] = 1.0
-    status[4:6] = (speed, 0.0)
-    status[6:8] = rng.normal(0.0, 0.5, 2)
+    status[STATUS_VELOCITY] = (speed, 0.0)
+    status[STATUS_ACCELERATION] = rng.normal(0.0, 0.5, 2)
     agents = np.zeros((tgt.num_agents, 5), np.float32)
     agents[:, :2] = rng.uniform(-tgt.agent_range_m, tgt.agent_range_m, (tgt.num_agents, 2))
     agents[:, 2] = rng.uniform(-np.pi, np.pi, tgt.num_agents)
