@@ -28,6 +28,8 @@ STEPS_PERCEPTION=${STEPS_PERCEPTION:-600}
 STEPS_E2E=${STEPS_E2E:-7200}
 BATCH_SIZE=${BATCH_SIZE:-16}
 SEED=${SEED:-0}
+# Probability per training sample of zeroing the ego acceleration in its status.
+ACCELERATION_DROPOUT=${ACCELERATION_DROPOUT:-0}
 
 step() { printf '\n== %s\n' "$*"; }
 
@@ -56,7 +58,8 @@ done
 step "3/5 staged training -> $RUN"
 "$BIN/artemis" train --data "$DATA" --split "$TRAIN_SPLIT" --val-split val --config demo --out "$RUN" \
   --cache "$CACHE" --steps-perception "$STEPS_PERCEPTION" --steps-e2e "$STEPS_E2E" \
-  --batch-size "$BATCH_SIZE" --seed "$SEED" --val-every 1000 --checkpoint-every 100 --no-progress \
+  --batch-size "$BATCH_SIZE" --seed "$SEED" --acceleration-dropout "$ACCELERATION_DROPOUT" \
+  --val-every 1000 --checkpoint-every 100 --no-progress \
   $( [ -f "$RUN/checkpoints/last.pt" ] && echo --resume )
 "$BIN/artemis" train plot "$RUN"
 
@@ -75,7 +78,7 @@ done
 
 step "5/5 export -> $BUNDLE (the figures above go into its manifest)"
 "$BIN/artemis" export --checkpoint "$RUN/checkpoints/end_to_end.pt" --out "$BUNDLE" \
-  --name artemis-demo --data "synthetic: trained on $TRAINED_ON, val seed $VAL_SEED ($VAL_SCENES logs), scores on the held-out test split seed $TEST_SEED ($TEST_SCENES logs); $STEPS_PERCEPTION + $STEPS_E2E steps at batch $BATCH_SIZE, seed $SEED" \
+  --name artemis-demo --data "synthetic: trained on $TRAINED_ON, val seed $VAL_SEED ($VAL_SCENES logs), scores on the held-out test split seed $TEST_SEED ($TEST_SCENES logs); $STEPS_PERCEPTION + $STEPS_E2E steps at batch $BATCH_SIZE, seed $SEED, acceleration dropout $ACCELERATION_DROPOUT" \
   --scores "$WORK/scores.json" --force
 "$BIN/artemis" eval --bundle "$BUNDLE" --data "$DATA" --split test --out "$EVAL/bundle" \
   --cache "$METRIC_CACHE" --workers "$WORKERS" --no-progress
