@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from artemis.core.config import STATUS_ACCELERATION
 from artemis.model import train as train_cli
 from artemis.model.checkpoint import CheckpointError, load_checkpoint, load_model
 from artemis.model.config import ArtemisConfig, demo_config
@@ -118,6 +119,25 @@ def test_interrupt_and_resume_equals_an_uninterrupted_run(cache: Path, tmp_path:
     ref_losses = [r["loss"] for r in read_metrics(tmp_path / "ref") if r["kind"] == "train"]
     losses = [r["loss"] for r in read_metrics(run) if r["kind"] == "train"]
     assert losses == ref_losses  # the log has each step exactly once
+
+
+def test_acceleration_dropout_reaches_the_model_in_training_only(
+    cache: Path, tmp_path: Path
+) -> None:
+    trainer = make_trainer(cache, tmp_path / "run", TRAIN.replace(acceleration_dropout=1.0))
+    seen: list[torch.Tensor] = []
+
+    def record(module: torch.nn.Module, _args: tuple, kwargs: dict) -> None:
+        if module.training:
+            seen.append(kwargs["status"].clone())
+
+    trainer.model.register_forward_pre_hook(record, with_kwargs=True)
+    trainer.run()
+    assert len(seen) == TRAIN.total_steps
+    assert all((s[:, STATUS_ACCELERATION] == 0).all() for s in seen)
+    assert all(s[:, :6].abs().sum() > 0 for s in seen)
+    train_set = CachedDataset(cache, "train", CONFIG.features)
+    assert all(train_set[i]["status"][6:].abs().sum() > 0 for i in range(len(train_set)))
 
 
 def test_resume_refuses_another_model_config(cache: Path, tmp_path: Path) -> None:
