@@ -14,6 +14,9 @@ from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
 T = TypeVar("T")
 
+# NAVSIM's three front cameras, left to right: the cameras the model sees, in stitching order.
+CAMERA_NAMES: tuple[str, ...] = ("cam_l0", "cam_f0", "cam_r0")
+
 
 @dataclass(frozen=True)
 class CameraConfig:
@@ -37,7 +40,7 @@ class CameraConfig:
     reference_height: int = 1080
     crop_top_bottom: int = 28
     crop_sides: int = 416
-    cameras: tuple[str, ...] = ("cam_l0", "cam_f0", "cam_r0")
+    cameras: tuple[str, ...] = CAMERA_NAMES
     jpeg_draft: bool = True
 
 

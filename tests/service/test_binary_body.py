@@ -13,6 +13,7 @@ import pytest
 from fastapi.testclient import TestClient
 from service_bundle import BundleFiles, binary_body, plan_body, poses
 
+from artemis.core.config import CAMERA_NAMES
 from artemis.service.app import create_app
 from artemis.service.errors import ApiError
 from artemis.service.parsing import (
@@ -32,7 +33,7 @@ def small_body() -> dict:
         "ego": EGO,
         "cameras": {
             n: base64.b64encode(bytes([i + 1]) * (10 + i)).decode()
-            for i, n in enumerate(("cam_l0", "cam_f0", "cam_r0"))
+            for i, n in enumerate(CAMERA_NAMES)
         },
         "lidar": {"points": base64.b64encode(points.tobytes()).decode(), "num_fields": 3},
         "options": {"proposals": True},

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from artemis.core.config import CAMERA_NAMES
 from artemis.service.decode import decode_cameras, decode_image, decode_lidar, encode_lidar
 from artemis.service.errors import ApiError
 
-CAMS = ("cam_l0", "cam_f0", "cam_r0")
+CAMS = CAMERA_NAMES
 
 
 def image_b64(fmt: str = "JPEG", size: tuple[int, int] = (32, 16)) -> str:
