@@ -21,14 +21,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import json
-import platform
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from results_io import emit, machine
 
 from artemis.model.checkpoint import build_model
 from artemis.model.config import ArtemisConfig, demo_config
@@ -144,20 +143,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=RESULT)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    machine_start = machine()
     result = run(args.batches, args.rounds, args.steps, args.seed)
+    result["machine"] = machine_start
     result["setup"] = {
         "config": "demo",
         "device": "cpu",
-        "processor": platform.processor() or platform.machine(),
         "threads": args.threads,
         "torch": torch.__version__,
         "rounds": args.rounds,
         "steps_per_round": args.steps,
         "note": "median step time; modes interleaved; same seed, weights and routing per mode",
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result["speedup"], indent=2))
+    emit(result, args.out, headline="speedup")
     return 0
 
 

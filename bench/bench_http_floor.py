@@ -21,7 +21,7 @@ from pathlib import Path
 
 import httpx
 from bench_serving import scene_payload
-from http_server import ROOT, load_average, running
+from http_server import ROOT, running
 from results_io import emit, machine
 
 APP = """
@@ -80,14 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/http_floor.json")
     args = parser.parse_args(argv)
     parsers = ["h11"] + (["httptools"] if importlib.util.find_spec("httptools") else [])
-    load_start = load_average()
+    machine_start = machine()
     rounds: dict[str, list[dict[str, dict[str, float]]]] = {}
     for _ in range(args.rounds):
         for http in parsers:
             rounds.setdefault(http, []).append(measure(http, args.sizes, args.requests))
     report = {
         "benchmark": "bare uvicorn app: POST of the binary /plan body, no service, no model",
-        "machine": {**machine(), "load_avg_start": load_start, "load_avg_end": load_average()},
+        "machine": machine_start,
         "requests_per_round": args.requests,
         "parsers": rounds,
     }

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-from http_server import ROOT, latency_summary, load_average, machine, running, write_report
+from http_server import ROOT, latency_summary, running
+from results_io import emit, machine
 
 from artemis.service.perception import perception_out
 from artemis.service.runtime import PlannerRuntime
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         name: request_from_folder(SCENE).options(perception=flag).build().model_dump(mode="json")
         for name, flag in (("without", False), ("with", True))
     }
-    load_start = load_average()
+    machine_start = machine()
     client: dict[str, list[float]] = {name: [] for name in bodies}
     server: dict[str, list[float]] = {name: [] for name in bodies}
     size: dict[str, int] = {}
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "POST /plan with and without options.perception (alternating requests)",
         "bundle": "bundles/artemis-demo (BEV map 32x64 at 1 m, 30 agent queries), 1 thread",
         "body": "examples/scene, no proposals",
-        "machine": {**machine(), "load_avg_start": load_start, "load_avg_end": load_average()},
+        "machine": machine_start,
         **summary,
         "added": {
             "client_p50_ms": round(with_["client_ms"]["p50"] - without["client_ms"]["p50"], 2),
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             "encode_one_sample_ms": encode_cost_ms(200),
         },
     }
-    write_report(report, args.out, "added")
+    emit(report, args.out, headline="added")
     return 0
 
 

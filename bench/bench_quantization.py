@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import shutil
 import statistics
 import tempfile
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 import torch
+from results_io import emit, machine
 
 from artemis.core import features
 from artemis.core.manifest import Provenance
@@ -237,13 +237,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     results: dict[str, Any] = {
         "benchmark": "perception precision (fp32 / int8 QDQ / bf16 weights), onnxruntime CPU",
-        "machine": {
-            "cpu": platform.processor() or platform.machine(),
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "onnxruntime": ort.__version__,
-            "threads": args.threads,
-        },
+        "machine": machine(
+            torch=torch.__version__, onnxruntime=ort.__version__, threads=args.threads
+        ),
         "weights": (
             "checkpoint " + args.checkpoint.name
             if args.checkpoint
@@ -268,9 +264,7 @@ def main() -> None:
             print(f"== {name}", flush=True)
             results["configs"][name] = bench_config(model, root / name, calib, test, args)
             print(json.dumps(results["configs"][name]["latency"], indent=1), flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    emit(results, args.out, headline="configs")
 
 
 if __name__ == "__main__":

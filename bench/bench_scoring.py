@@ -10,12 +10,11 @@ core), ``torch``-free. Writes ``bench/results/scoring.json``.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import tempfile
 import time
 from pathlib import Path
+
+from results_io import emit, machine
 
 from artemis.world.navsim.scene import SceneLoader
 from artemis.world.scoring.cache_store import build_caches
@@ -70,15 +69,14 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "scoring.json")
     args = p.parse_args()
+    machine_start = machine()
     result = bench(args.data.resolve(), args.split, args.repeats)
     result["speedup_with_cache"] = (
         result["tokens_per_s_per_core_with_cache"] / result["tokens_per_s_per_core_without_cache"]
     )
-    result["machine"] = {"cpu_count": os.cpu_count(), "python": platform.python_version()}
-    result["note"] = "best of --repeats runs; the machine was shared with other jobs"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(json.dumps(result, indent=1))
+    result["machine"] = machine_start
+    result["note"] = "best of --repeats runs"
+    emit(result, args.out, indent=1)
 
 
 if __name__ == "__main__":

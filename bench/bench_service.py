@@ -16,8 +16,6 @@ import argparse
 import base64
 import io
 import json
-import os
-import platform
 import sys
 import threading
 import time
@@ -28,6 +26,7 @@ import httpx
 import numpy as np
 from http_server import run_clients, running
 from PIL import Image
+from results_io import emit, machine
 
 ROOT = Path(__file__).resolve().parents[1]
 CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
@@ -119,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         common["ARTEMIS_THREADS"] = str(args.threads)
     body = scene_body()
+    machine_start = machine()
     modes = {
         "batching_off": {"ARTEMIS_BATCH_MAX": "1", "ARTEMIS_WORKERS": "1"},
         "batching_off_workers": {"ARTEMIS_BATCH_MAX": "1", "ARTEMIS_WORKERS": str(args.batch_max)},
@@ -148,18 +148,12 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "benchmark": "service micro-batching (POST /plan with proposals, one synthetic scene)",
         "bundle": json.loads((args.bundle / "manifest.json").read_text())["name"],
-        "machine": {
-            "cpus": len(os.sched_getaffinity(0)),
-            "platform": platform.platform(),
-            "load_avg_start": os.getloadavg(),
-        },
+        "machine": machine_start,
         **runs,
         "ratios_on_over_off": ratios(runs["batching_off"]),
         "ratios_on_over_off_workers": ratios(runs["batching_off_workers"]),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps({k: v for k, v in result.items() if k.startswith("ratios")}, indent=2))
+    emit(result, args.out, headline=("ratios_on_over_off", "ratios_on_over_off_workers"))
     return 0
 
 

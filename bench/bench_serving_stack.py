@@ -20,15 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from http_server import (
-    ROOT,
-    latency_summary,
-    load_average,
-    machine,
-    run_clients,
-    running,
-    write_report,
-)
+from http_server import ROOT, latency_summary, run_clients, running
+from results_io import emit, machine
 
 from artemis_client import request_from_folder
 
@@ -89,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         .build()
         .model_dump(mode="json")
     )
-    load_start = load_average()
+    machine_start = machine()
     rounds: dict[str, list[dict[str, Any]]] = {name: [] for name in STACKS}
     for _ in range(args.rounds):
         for name in STACKS:
@@ -107,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "benchmark": "uvicorn stacks on the same app: asyncio + h11 vs uvloop + httptools",
         "bundle": "bundles/artemis-demo, 1 intra-op thread; body: examples/scene, proposals",
-        "machine": {**machine(), "load_avg_start": load_start, "load_avg_end": load_average()},
+        "machine": machine_start,
         **results,
         "standard_over_plain": {
             "plan_p50_latency": round(standard["plan_ms"]["p50"] / plain["plan_ms"]["p50"], 3),
@@ -119,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             ),
         },
     }
-    write_report(report, args.out, "standard_over_plain")
+    emit(report, args.out, headline="standard_over_plain")
     return 0
 
 

@@ -1,9 +1,8 @@
 """Shared by the HTTP benchmarks: start a server process on a free port, wait until ready,
-stop it; concurrent clients; latency percentiles; the machine's state (``results_io``)."""
+stop it; concurrent clients; latency percentiles. Results are written by ``results_io``."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -16,9 +15,6 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-from results_io import machine
-
-__all__ = ["machine"]  # re-exported: one description of the machine for every benchmark
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,11 +23,6 @@ def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
-
-
-def load_average() -> list[float]:
-    """/proc/loadavg's 1, 5 and 15 minute figures."""
-    return [float(v) for v in Path("/proc/loadavg").read_text().split()[:3]]
 
 
 def run_clients(client: Callable[[], None], clients: int) -> float:
@@ -89,10 +80,3 @@ def latency_summary(latencies_ms: list[float]) -> dict[str, float]:
         "p95": round(float(np.percentile(values, 95)), 2),
         "mean": round(float(values.mean()), 2),
     }
-
-
-def write_report(report: dict, out: Path, headline: str) -> None:
-    """Write the JSON result; print its ``headline`` entry and where it went."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2) + "\n")
-    print(json.dumps(report[headline]), f"-> {out}")

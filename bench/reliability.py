@@ -5,8 +5,8 @@
     .venv/bin/python bench/reliability.py overload  # 4× the sustainable rate for 60 s
 
 Each serves the shipped demo bundle (``--bundle``) with default settings and writes
-``bench/results/reliability_<run>.json`` with the load average of the machine before and after:
-the development machine has 2 cores shared with other work, which the figures include. The
+``bench/results/reliability_<run>.json`` with the machine (``results_io``: CPU, cores, the load
+average before and after; other work sharing the machine shows in the figures). The
 harnesses are the CI tests' (tests/reliability: fuzz.py, load.py); the scene is a synthetic
 NAVSIM keyframe (tests/service_bundle.py).
 """
@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -28,26 +27,12 @@ for folder in ("tests", "tests/e2e", "tests/reliability"):
     sys.path.insert(0, str(ROOT / folder))
 
 from fuzz import FuzzPass, run_fuzz  # noqa: E402
-from load import loadavg, overload, server_side, service_time, soak, soak_mix  # noqa: E402
+from load import overload, server_side, service_time, soak, soak_mix  # noqa: E402
+from results_io import emit, machine  # noqa: E402
 from service_bundle import plan_body, scene_files  # noqa: E402
 from service_server import serve_until_done  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results"
-SHARED = (
-    "2-core development machine shared with other engineers' builds and benchmarks while this "
-    "ran (see loadavg_start/loadavg_end); this run at nice 19"
-)
-
-
-def machine(started: float) -> dict[str, Any]:
-    return {
-        "cpus": os.cpu_count(),
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-        "nice": os.nice(0),
-        "shared_machine": SHARED,
-        "wall_s": round(time.monotonic() - started, 1),
-    }
 
 
 def run_fuzz_bench(args: argparse.Namespace, work: Path) -> dict[str, Any]:
@@ -141,7 +126,7 @@ def main() -> None:
     if args.duration_s is None:
         args.duration_s = 600.0 if args.run == "soak" else 60.0
     started = time.monotonic()
-    start_load = loadavg()
+    machine_start = machine(nice=os.nice(0))
     with tempfile.TemporaryDirectory(prefix="artemis-reliability-") as tmp:
         result = RUNS[args.run](args, Path(tmp))
     document = {
@@ -152,15 +137,11 @@ def main() -> None:
             if args.bundle.resolve().is_relative_to(ROOT)
             else args.bundle
         ),
-        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "loadavg_start": start_load,
-        "machine": machine(started),
+        "machine": {**machine_start, "wall_s": round(time.monotonic() - started, 1)},
         **result,
     }
-    out = args.out or RESULTS / f"reliability_{args.run}.json"
-    out.write_text(json.dumps(document, indent=1) + "\n")
-    summary = {k: v for k, v in document.items() if k not in ("samples", "failures", "machine")}
-    print(json.dumps(summary, indent=1)[:4000])
+    summary = tuple(k for k in document if k not in ("samples", "failures", "machine"))
+    emit(document, args.out or RESULTS / f"reliability_{args.run}.json", summary, indent=1)
 
 
 if __name__ == "__main__":
