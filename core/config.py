@@ -30,8 +30,10 @@ class CameraConfig:
     draft mode) at which the stitched crops still cover ``width`` × ``height``, in training
     and serving alike. A 1920×1080 camera for the 1024×256 input decodes at 1/4, which makes
     the stitch a plain crop; the reduction averages 4×4 blocks inside the IDCT where the
-    full-size path samples two of every four pixels bilinearly (the difference is measured
-    in ``bench/results/serving_accuracy.json``). PNGs always decode at full size.
+    full-size path samples two of every four pixels bilinearly (the difference is measured:
+    ``camera_feature_abs_diff`` of the ``draft`` variant in
+    ``bench/results/serving_accuracy_demo*.json`` and ``serving_accuracy_paper_random.json``).
+    PNGs always decode at full size.
     """
 
     width: int = 1024

@@ -14,8 +14,9 @@ from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "examples" / "scene"
-# The trained demo bundle's open-loop error on its held-out split is 1.41 m (README); random
-# weights are metres off. The example scene is a right turn it follows.
+# The shipped bundle's mean error on the example scene (a right turn it follows) is 0.68 m
+# (README, Try it); its ADE on the held-out test split is 0.61 m (manifest.json -> scores,
+# docs/demo-bundle.md). Random weights are metres off.
 MAX_MEAN_ERROR_M = 2.0
 
 
