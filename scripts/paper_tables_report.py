@@ -30,6 +30,19 @@ TITLES = {
     "scale": "Experts, top-k and refinement depth (paper Tables VI–VII), seeds 0–1",
     "data": "More training data against more steps, seed 0",
 }
+# docs/results.md's hand-written part (what the tables say, the scorer's and pipeline's checks)
+# sits between these lines; a new report keeps it, after its own introduction.
+KEEP_BEGIN = "<!-- hand-written: kept by `paper_tables.py report` -->"
+KEEP_END = "<!-- end of the hand-written part; below: generated -->"
+
+
+def kept_part(path: Path) -> list[str]:
+    """The hand-written block of an existing report, markers included (none: empty)."""
+    text = path.read_text() if path.is_file() else ""
+    if KEEP_BEGIN not in text or KEEP_END not in text:
+        return []
+    block = text[text.index(KEEP_BEGIN) : text.index(KEEP_END) + len(KEEP_END)]
+    return [*block.splitlines(), ""]
 
 
 def _cell(values: list[float]) -> str:
@@ -235,6 +248,7 @@ def write_report(
         f"Rows done: {len(results)} of {len(rows)}; a missing row is still to be trained",
         "(`python scripts/paper_tables.py status`).",
         "",
+        *kept_part(results_dir.parent / "results.md"),
     ]
     for table, title in TITLES.items():
         done = [r for k, r in results.items() if rows[k].table == table]
