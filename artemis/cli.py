@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("artemis.model.train:main", "staged (and distributed) training"),
     "export": ("artemis.export.cli:main", "checkpoint -> ONNX bundle"),
     "serve": ("artemis.service.cli:main", "serve a bundle over HTTP"),
-    "eval": ("artemis.model.evaluate:main", "PDMS / EPDMS evaluation of a planner"),
+    "eval": ("artemis.evaluate:main", "PDMS / EPDMS evaluation of a planner"),
 }
 
 

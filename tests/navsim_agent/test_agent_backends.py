@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "e2e"))
 
 from service_server import free_port, serve_until_done
 
-from artemis.model.evaluate import _bundle_planner
-from artemis.model.evaluate import main as eval_main
+from artemis.evaluate import _bundle_planner
+from artemis.evaluate import main as eval_main
 from artemis.navsim_agent.backends import BundleBackend, ServiceBackend
 from artemis.navsim_agent.inputs import CURRENT_FRAME, frame_inputs
 from artemis.service.settings import default_bundle_dir

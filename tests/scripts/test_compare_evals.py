@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from script_loader import load_script
 
-from artemis.model.evaluate import main as eval_main
+from artemis.evaluate import main as eval_main
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.generate import generate_split
 

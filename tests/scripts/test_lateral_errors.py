@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from script_loader import load_script
 
-from artemis.model.evaluate import main as eval_main
+from artemis.evaluate import main as eval_main
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.generate import generate_split
 

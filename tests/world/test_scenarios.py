@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from artemis.model.evaluate import main as eval_main
+from artemis.evaluate import main as eval_main
 from artemis.world.navsim.logs import load_log
 from artemis.world.scenarios import (
     EVENTS,

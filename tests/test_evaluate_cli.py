@@ -6,14 +6,18 @@ JPEGs and PCDs at the paths its pickles name (the scores are not the point, the 
 
 from __future__ import annotations
 
+import importlib
 import json
 import shutil
+import sys
 
 import numpy as np
 import pytest
 import torch
 from PIL import Image
 
+import artemis.evaluate
+from artemis.evaluate import main
 from artemis.model.baselines import (
     EgoMLPConfig,
     load_ego_mlp,
@@ -24,7 +28,6 @@ from artemis.model.baselines import (
 from artemis.model.checkpoint import build_model, save_checkpoint
 from artemis.model.config import demo_config
 from artemis.model.data.cache import compute_features
-from artemis.model.evaluate import main
 from artemis.world.navsim.logs import list_logs, load_log
 from artemis.world.navsim.pcd import write_pcd
 from artemis.world.navsim.scene import SceneLoader
@@ -133,3 +136,13 @@ def test_eval_cli_checkpoint_plans_with_the_model(data_with_sensors, tmp_path):
         main([*argv, "--force-expert", "9"])
     planner_argv = ["--data", str(data_with_sensors), "--split", "mini", "--out", str(forced)]
     assert main([*planner_argv, "--planner", "human", "--force-expert", "1"]) == 2
+
+
+def test_the_model_path_is_a_deprecated_alias(monkeypatch):
+    monkeypatch.delitem(sys.modules, "artemis.model.evaluate", raising=False)
+    with pytest.warns(DeprecationWarning, match="import artemis.evaluate"):
+        old = importlib.import_module("artemis.model.evaluate")
+    assert old is artemis.evaluate and old.main is main
+    from artemis.model.evaluate import build_parser
+
+    assert build_parser is artemis.evaluate.build_parser
