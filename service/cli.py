@@ -15,18 +15,12 @@ import logging
 import signal
 import sys
 from functools import partial
-from pathlib import Path
 
 from artemis.core.manifest import BundleError, load_bundle_manifest
 from artemis.service.errors import BAD_BUNDLE
-from artemis.service.execution import (
-    PRECISION_CHOICES,
-    PROVIDER_CHOICES,
-    ExecutionError,
-    resolve_execution,
-)
+from artemis.service.execution import ExecutionError, resolve_execution
 from artemis.service.logging import LOGGER_NAME, configure_logging
-from artemis.service.settings import ServiceSettings, settings_from_env
+from artemis.service.settings import ServiceSettings, add_setting_flags, settings_from_env
 
 EXIT_BAD_BUNDLE = 2
 EXIT_STARTUP_FAILED = 1
@@ -48,44 +42,11 @@ def _after_graceful_shutdown(signum: int, frame: object) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """``artemis serve``'s flags, one per setting in :data:`artemis.service.settings.FLAGS`."""
     p = argparse.ArgumentParser(
         prog="artemis serve", description="Serve an ARTEMIS bundle over HTTP."
     )
-    p.add_argument("--bundle", type=Path, help="bundle directory (default: the demo bundle)")
-    p.add_argument("--host", help="bind address (ARTEMIS_HOST, default 127.0.0.1)")
-    p.add_argument("--port", type=int, help="port (ARTEMIS_PORT, default 8000; 0 picks a free one)")
-    p.add_argument("--threads", type=int, help="intra-op threads per run (ARTEMIS_THREADS)")
-    p.add_argument("--workers", type=int, help="concurrent planning runs (ARTEMIS_WORKERS)")
-    p.add_argument(
-        "--expert-parallelism",
-        type=int,
-        help="experts of a decoder step run at once (ARTEMIS_EXPERT_PARALLELISM; default: "
-        "timed at warm-up)",
-    )
-    p.add_argument("--queue-size", type=int, help="requests that may wait (ARTEMIS_QUEUE_SIZE)")
-    p.add_argument("--max-body-bytes", type=int, help="request body limit (ARTEMIS_MAX_BODY_BYTES)")
-    p.add_argument("--batch-max", type=int, help="micro-batch size, 1 = off (ARTEMIS_BATCH_MAX)")
-    p.add_argument("--batch-wait-ms", type=float, help="micro-batch wait (ARTEMIS_BATCH_WAIT_MS)")
-    p.add_argument(
-        "--shutdown-grace-s", type=float, help="graceful shutdown (ARTEMIS_SHUTDOWN_GRACE_S)"
-    )
-    p.add_argument(
-        "--warmup-runs", type=int, help="warm-up plans before ready (ARTEMIS_WARMUP_RUNS)"
-    )
-    p.add_argument(
-        "--read-timeout-s", type=float, help="body must arrive within (ARTEMIS_READ_TIMEOUT_S)"
-    )
-    p.add_argument("--log-level", help="log level (ARTEMIS_LOG_LEVEL, default info)")
-    p.add_argument(
-        "--provider",
-        choices=PROVIDER_CHOICES,
-        help="execution provider of every graph (ARTEMIS_PROVIDER, default auto: the bundle's plan)",
-    )
-    p.add_argument(
-        "--precision",
-        choices=PRECISION_CHOICES,
-        help="inference precision, bf16 on OpenVINO only (ARTEMIS_PRECISION, default auto)",
-    )
+    add_setting_flags(p)
     return p
 
 

@@ -1,16 +1,20 @@
 """Service settings: defaults, then ``ARTEMIS_*`` environment variables, then CLI flags.
 
-Every knob of the service lives here so that tests, the CLI and the container agree on one
-set of names. Defaults are chosen for one CPU container serving one bundle.
+Every knob of the service is declared once, as a field of :class:`ServiceSettings` with its
+help text; its environment variable (``ARTEMIS_`` + the name in capitals) and its CLI flag
+(``--`` + the name with dashes) are derived from the field, so that tests, the CLI and the
+container agree on one set of names. Defaults are chosen for one CPU container serving one
+bundle.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import Field, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args, get_type_hints
 
 from artemis.service.execution import PRECISION_CHOICES, PROVIDER_CHOICES
 
@@ -29,9 +33,23 @@ MAX_ERROR_NAME_CHARS = 40
 MAX_ERROR_ITEMS = 5
 
 
+def about(
+    help: str,
+    *,
+    flag: bool = True,
+    shown_default: str | None = None,
+    choices: tuple[str, ...] | None = None,
+) -> dict[str, Any]:
+    """A settings field's metadata: its help text; ``flag=False``: environment only (no CLI
+    flag); ``shown_default``: how the help states the default (else the value itself)."""
+    return {"help": help, "flag": flag, "shown_default": shown_default, "choices": choices}
+
+
 @dataclass(frozen=True)
 class ServiceSettings:
-    """All service settings.
+    """All service settings; each field's help is in its metadata (:func:`about`), and its
+    ``ARTEMIS_*`` variable and CLI flag are derived from its name (:data:`ENV_NAMES`,
+    :data:`FLAGS`).
 
     ``workers`` is the number of concurrent ``runtime.plan`` calls; ``threads`` the intra-op
     threads of each (None: available CPUs ÷ workers, so runs × threads ≤ cores as ORT's
@@ -49,27 +67,73 @@ class ServiceSettings:
     and keep the faster, when a single run has the machine (``workers`` 1, no batching).
     """
 
-    bundle: Path | None = None
-    host: str = "127.0.0.1"
-    port: int = 8000
-    threads: int | None = None
-    workers: int = 1
-    queue_size: int = 8
-    api_key: str | None = None
-    max_body_bytes: int = 32 * MIB
-    max_samples: int = 32
-    max_image_pixels: int = 4096 * 4096
-    max_points: int | None = None
-    batch_max: int = 1
-    batch_wait_ms: float = 2.0
-    shutdown_grace_s: float = 30.0
-    read_timeout_s: float = 15.0
-    retry_after_s: int = 1
-    warmup_runs: int = 1
-    log_level: str = "info"
-    provider: str = "auto"
-    precision: str = "auto"
-    expert_parallelism: int | None = None
+    bundle: Path | None = field(
+        default=None, metadata=about("bundle directory", shown_default="the demo bundle")
+    )
+    host: str = field(default="127.0.0.1", metadata=about("bind address"))
+    port: int = field(default=8000, metadata=about("port, 0 picks a free one"))
+    threads: int | None = field(
+        default=None,
+        metadata=about(
+            "intra-op threads per run", shown_default="the CPU share per run or 1, timed at warm-up"
+        ),
+    )
+    workers: int = field(default=1, metadata=about("concurrent planning runs"))
+    expert_parallelism: int | None = field(
+        default=None,
+        metadata=about("experts of a decoder step run at once", shown_default="timed at warm-up"),
+    )
+    queue_size: int = field(default=8, metadata=about("requests that may wait"))
+    api_key: str | None = field(
+        default=None,
+        metadata=about(
+            "bearer token that /plan and /experts require", flag=False, shown_default="unset"
+        ),
+    )
+    max_body_bytes: int = field(
+        default=32 * MIB,
+        metadata=about("request body limit in bytes", shown_default="33554432 (32 MiB)"),
+    )
+    max_samples: int = field(default=32, metadata=about("limit of options.samples", flag=False))
+    max_image_pixels: int = field(
+        default=4096 * 4096,
+        metadata=about(
+            "pixels per camera image, checked from its header",
+            flag=False,
+            shown_default="16777216 (4096²)",
+        ),
+    )
+    max_points: int | None = field(
+        default=None,
+        metadata=about(
+            "LiDAR points per request, at most the bundle's own limit",
+            flag=False,
+            shown_default="the bundle's lidar.max_points",
+        ),
+    )
+    batch_max: int = field(default=1, metadata=about("micro-batch size, 1 = off"))
+    batch_wait_ms: float = field(default=2.0, metadata=about("micro-batch wait in ms"))
+    shutdown_grace_s: float = field(default=30.0, metadata=about("graceful shutdown in seconds"))
+    warmup_runs: int = field(default=1, metadata=about("warm-up plans before ready"))
+    read_timeout_s: float = field(
+        default=15.0, metadata=about("seconds the body must arrive within")
+    )
+    retry_after_s: int = field(
+        default=1, metadata=about("Retry-After of a 503 in seconds", flag=False)
+    )
+    log_level: str = field(default="info", metadata=about("log level"))
+    provider: str = field(
+        default="auto",
+        metadata=about(
+            "execution provider of every graph",
+            shown_default="auto, the bundle's plan",
+            choices=PROVIDER_CHOICES,
+        ),
+    )
+    precision: str = field(
+        default="auto",
+        metadata=about("inference precision, bf16 on OpenVINO only", choices=PRECISION_CHOICES),
+    )
 
     def __post_init__(self) -> None:
         checks = {
@@ -106,43 +170,47 @@ class ServiceSettings:
         return replace(self, **{k: v for k, v in changes.items() if v is not None})
 
 
-ENV_NAMES: dict[str, str] = {
-    "bundle": "ARTEMIS_BUNDLE",
-    "host": "ARTEMIS_HOST",
-    "port": "ARTEMIS_PORT",
-    "threads": "ARTEMIS_THREADS",
-    "workers": "ARTEMIS_WORKERS",
-    "queue_size": "ARTEMIS_QUEUE_SIZE",
-    "api_key": "ARTEMIS_API_KEY",
-    "max_body_bytes": "ARTEMIS_MAX_BODY_BYTES",
-    "max_samples": "ARTEMIS_MAX_SAMPLES",
-    "max_image_pixels": "ARTEMIS_MAX_IMAGE_PIXELS",
-    "max_points": "ARTEMIS_MAX_POINTS",
-    "batch_max": "ARTEMIS_BATCH_MAX",
-    "batch_wait_ms": "ARTEMIS_BATCH_WAIT_MS",
-    "shutdown_grace_s": "ARTEMIS_SHUTDOWN_GRACE_S",
-    "read_timeout_s": "ARTEMIS_READ_TIMEOUT_S",
-    "retry_after_s": "ARTEMIS_RETRY_AFTER_S",
-    "warmup_runs": "ARTEMIS_WARMUP_RUNS",
-    "log_level": "ARTEMIS_LOG_LEVEL",
-    "provider": "ARTEMIS_PROVIDER",
-    "precision": "ARTEMIS_PRECISION",
-    "expert_parallelism": "ARTEMIS_EXPERT_PARALLELISM",
+ENV_PREFIX = "ARTEMIS_"
+SETTING_FIELDS: dict[str, Field] = {f.name: f for f in fields(ServiceSettings)}
+# Field → its environment variable, and field → its CLI flag (environment-only fields have none).
+ENV_NAMES: dict[str, str] = {name: ENV_PREFIX + name.upper() for name in SETTING_FIELDS}
+FLAGS: dict[str, str] = {
+    name: "--" + name.replace("_", "-") for name, f in SETTING_FIELDS.items() if f.metadata["flag"]
 }
 
 
+def value_type(name: str) -> type:
+    """The type a setting's text is parsed into (``int | None`` → ``int``)."""
+    hint = get_type_hints(ServiceSettings)[name]
+    members = [t for t in get_args(hint) if t is not type(None)] or [hint]
+    return members[0]
+
+
+def help_text(name: str) -> str:
+    """The field's help with its environment variable and default."""
+    f = SETTING_FIELDS[name]
+    shown = f.metadata["shown_default"] or f.default
+    return f"{f.metadata['help']} ({ENV_NAMES[name]}; default: {shown})"
+
+
+def add_setting_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per field in :data:`FLAGS`, unset (None) unless given."""
+    for name, flag in FLAGS.items():
+        kind = value_type(name)
+        parser.add_argument(
+            flag,
+            type=None if kind is str else kind,
+            choices=SETTING_FIELDS[name].metadata["choices"],
+            help=help_text(name),
+        )
+
+
 def _parse(name: str, raw: str) -> Any:
-    kind = {f.name: f.type for f in fields(ServiceSettings)}[name]
     try:
-        if name == "bundle":
-            return Path(raw)
-        if "int" in kind:
-            return int(raw)
-        if "float" in kind:
-            return float(raw)
+        return value_type(name)(raw)
     except ValueError:
+        kind = SETTING_FIELDS[name].type
         raise ValueError(f"{ENV_NAMES[name]}={raw!r} is not a valid {kind}") from None
-    return raw
 
 
 def settings_from_env(environ: Mapping[str, str] | None = None) -> ServiceSettings:
