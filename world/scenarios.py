@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from artemis.world.synthetic.config import LAYOUTS
+from artemis.world.layouts import LAYOUTS
 
 SCENARIO_DIR = "scenarios"
 FORMAT = 1

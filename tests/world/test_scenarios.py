@@ -72,6 +72,15 @@ def test_label_round_trip_and_token_window(tmp_path: Path) -> None:
     assert label.token_labels(7)["events"] == []
 
 
+def test_layouts_have_one_home_the_generator_config_still_names() -> None:
+    from artemis.world import layouts
+    from artemis.world.synthetic import config
+
+    assert config.LAYOUTS is layouts.LAYOUTS == WorldConfig().road.layouts
+    with pytest.raises(ScenarioError, match="layout 'ring' not in"):
+        ScenarioLabel("log-a", "ring", "left")
+
+
 def test_bad_sidecars_are_named(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match="layout 'spiral'"):
         ScenarioLabel("log-b", "spiral", "left")

@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from artemis.core.config import dataclass_from_dict
+from artemis.world.layouts import LAYOUTS  # also importable from here, as before
 
 # nuPlan locations, their map versions (nuplan-maps-v1.0.json), UTM EPSG and the local
 # origin (metres) where synthetic tiles are laid out.
@@ -35,7 +36,6 @@ CAMERA_YAW_DEG: dict[str, float] = {
     "CAM_F0": 0.0, "CAM_L0": 55.0, "CAM_L1": 110.0, "CAM_L2": 160.0,
     "CAM_R0": -55.0, "CAM_R1": -110.0, "CAM_R2": -160.0, "CAM_B0": 180.0,
 }  # fmt: skip
-LAYOUTS: tuple[str, ...] = ("straight", "curve", "merge", "t_junction", "cross", "roundabout")
 
 
 @dataclass(frozen=True)

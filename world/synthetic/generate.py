@@ -23,8 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from artemis.world.layouts import LAYOUTS
 from artemis.world.scenarios import SCENARIO_DIR, write_scenario
-from artemis.world.synthetic.config import LAYOUTS, LOCATIONS, REGISTRY_JSON, WorldConfig
+from artemis.world.synthetic.config import LOCATIONS, REGISTRY_JSON, WorldConfig
 from artemis.world.synthetic.map_writer import write_maps
 from artemis.world.synthetic.roads import Network, build_network
 from artemis.world.synthetic.scenario import label_log
