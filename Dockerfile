@@ -4,11 +4,14 @@
 
 FROM python:3.11-slim AS build
 # The pyproject extra the image serves with. `serve` is onnxruntime's CPU build; another
-# runtime build (an execution-provider extra of pyproject.toml) is a --build-arg away.
+# runtime build (an execution-provider extra of pyproject.toml) is a --build-arg away. Every
+# package the lock names is installed at its locked version (a constraint, so the image gets the
+# extra's packages only, not the SDK's); an execution-provider build the lock lacks floats.
 ARG SERVE_EXTRA=serve
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /src
 COPY pyproject.toml setup.py README.md ./
+COPY requirements/serve.lock ./requirements/
 COPY artemis ./artemis
 COPY core ./core
 COPY world ./world
@@ -17,7 +20,7 @@ COPY export ./export
 COPY service ./service
 COPY navsim_agent ./navsim_agent
 RUN python -m venv /opt/venv \
- && /opt/venv/bin/pip install --quiet ".[${SERVE_EXTRA}]" \
+ && /opt/venv/bin/pip install --quiet -c requirements/serve.lock ".[${SERVE_EXTRA}]" \
  && /opt/venv/bin/python -c "import importlib.util as u, sys; sys.exit(u.find_spec('torch') is not None)"
 # Leave out what serving never uses (the runtime stage's selfcheck proves the rest works):
 # - pip and setuptools: nothing installs at run time;

@@ -1,8 +1,10 @@
-# Set-up and the entry points of the README. Two environments, one per job:
-#   .venv-serve  serving only: the `serve` extra (onnxruntime, FastAPI, uvicorn), no torch.
-#                `make demo` adds the SDK with its plot extra (matplotlib) to it.
-#   .venv        everything: torch (CPU build), the train/world/serve/dev extras and the SDK;
-#                `make test`, training, export and the benchmarks use it.
+# Set-up and the entry points of the README. Two environments, one per job, each installed
+# from its lock file (requirements/*.lock, refreshed by `make lock`), then the project's own
+# packages on top without dependencies, then `pip check`:
+#   .venv-serve  serving only: the `serve` extra (onnxruntime, FastAPI, uvicorn) and the bare SDK,
+#                no torch (requirements/serve.lock). `make demo` adds the SDK's plot extra.
+#   .venv        everything: torch (CPU build), the train/world/serve/dev extras and the SDK
+#                (requirements/dev.lock); `make test`, training, export and the benchmarks use it.
 PY ?= python3
 VENV ?= .venv
 SERVE_VENV ?= .venv-serve
@@ -11,33 +13,45 @@ SERVE_BIN := $(SERVE_VENV)/bin
 STAMP := $(VENV)/.installed
 SERVE_STAMP := $(SERVE_VENV)/.installed
 DEMO_STAMP := $(SERVE_VENV)/.demo-installed
+DEV_LOCK := requirements/dev.lock
+SERVE_LOCK := requirements/serve.lock
 HOST ?= 127.0.0.1
 PORT ?= 8000
 # pip's own output stays, minus progress bars; our packages build without warnings.
 PIP_QUIET ?= -q
+# The lock pins torch's CPU build (2.13.0+cpu). Here it lies on local disk; elsewhere
+# TORCH_INDEX=https://download.pytorch.org/whl/cpu is where pip finds it.
 TORCH_INDEX ?=
 
-.PHONY: install install-serve demo serve test lint format clean demo-bundle bench-dispatch \
+.PHONY: install install-serve demo serve test lint format clean lock demo-bundle bench-dispatch \
 	bench-perception
 
-$(STAMP): pyproject.toml setup.py clients/python/pyproject.toml
+$(STAMP): $(DEV_LOCK) pyproject.toml setup.py clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install $(PIP_QUIET) --upgrade pip
-	# torch first, pinned. Here it is the CPU build on local disk. PyPI's Linux torch is the
-	# CUDA build: TORCH_INDEX=https://download.pytorch.org/whl/cpu takes the CPU build instead.
-	$(BIN)/python -m pip install $(PIP_QUIET) torch==2.13.0 \
-		$(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
-	$(BIN)/python -m pip install $(PIP_QUIET) -e '.[dev]' -e 'clients/python[plot]'
+	$(BIN)/python -m pip install $(PIP_QUIET) -r $(DEV_LOCK) \
+		$(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX))
+	$(BIN)/python -m pip install $(PIP_QUIET) --no-deps -e . -e clients/python
+	$(BIN)/python -m pip check
 	touch $(STAMP)
 
-$(SERVE_STAMP): pyproject.toml setup.py
+$(SERVE_STAMP): $(SERVE_LOCK) pyproject.toml setup.py clients/python/pyproject.toml
 	test -x $(SERVE_BIN)/python || $(PY) -m venv $(SERVE_VENV)
-	$(SERVE_BIN)/python -m pip install $(PIP_QUIET) -e '.[serve]'
+	$(SERVE_BIN)/python -m pip install $(PIP_QUIET) -r $(SERVE_LOCK)
+	$(SERVE_BIN)/python -m pip install $(PIP_QUIET) --no-deps -e . -e clients/python
+	$(SERVE_BIN)/python -m pip check
 	touch $(SERVE_STAMP)
 
-$(DEMO_STAMP): $(SERVE_STAMP) clients/python/pyproject.toml
-	$(SERVE_BIN)/python -m pip install $(PIP_QUIET) -e 'clients/python[plot]'
+# The SDK's plot extra (matplotlib) at the versions of the full lock.
+$(DEMO_STAMP): $(SERVE_STAMP) $(DEV_LOCK)
+	$(SERVE_BIN)/python -m pip install $(PIP_QUIET) -c $(DEV_LOCK) -e 'clients/python[plot]'
+	$(SERVE_BIN)/python -m pip check
 	touch $(DEMO_STAMP)
+
+# Re-resolve pyproject.toml's ranges into requirements/*.lock (fresh venvs, newest releases);
+# run it after changing a range or to move to newer releases, then `make test`.
+lock:
+	PY=$(PY) TORCH_INDEX=$(TORCH_INDEX) scripts/lock.sh
 
 install: $(STAMP)
 

@@ -148,6 +148,32 @@ def test_image_has_no_torch_and_runs_as_non_root(engine: Engine, image: str) -> 
     assert user.stdout.strip() not in {"", "0"}, "the image must run as a non-root user"
 
 
+def locked_versions(lock: Path) -> dict[str, str]:
+    """``{normalised name: version}`` of a requirements lock file."""
+    pins = {}
+    for line in lock.read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, version = line.split("==")
+            pins[re.sub(r"[-_.]+", "-", name).lower()] = version
+    return pins
+
+
+def test_image_installs_the_serve_lock(engine: Engine, image: str) -> None:
+    list_installed = (
+        "import importlib.metadata as m, json; "
+        "print(json.dumps({d.metadata['Name']: d.version for d in m.distributions()}))"
+    )
+    ran = engine("run", "--rm", image, "python", "-c", list_installed, timeout=120)
+    assert ran.returncode == 0, ran.stderr
+    installed = {re.sub(r"[-_.]+", "-", k).lower(): v for k, v in json.loads(ran.stdout).items()}
+    locked = locked_versions(ROOT / "requirements" / "serve.lock")
+    assert "onnxruntime" in installed and "fastapi" in installed
+    unlocked = sorted(set(installed) - set(locked) - {"artemis-planner"})
+    assert not unlocked, f"installed in the image but not in requirements/serve.lock: {unlocked}"
+    moved = {name: (v, locked[name]) for name, v in installed.items() if locked.get(name, v) != v}
+    assert not moved, f"image versions differ from requirements/serve.lock: {moved}"
+
+
 def wait_ready(url: str, timeout_s: float) -> float:
     """Seconds until ``/readyz`` answers 200."""
     start = time.perf_counter()

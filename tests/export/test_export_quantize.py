@@ -49,6 +49,10 @@ def _variant(
     return work, PlannerRuntime(work, intra_op_threads=1)
 
 
+def _elements(tensor: onnx.TensorProto) -> int:
+    return int(np.prod(tensor.dims))
+
+
 def _conv_weights(model: onnx.ModelProto) -> int:
     return sum(1 for node in model.graph.node if node.op_type == "Conv")
 
@@ -104,8 +108,19 @@ def test_bf16_weights(demo_bundle: Path, demo_model, tmp_path: Path) -> None:
     graph = onnx.load(str(work / "perception.onnx")).graph
     bf16 = [i for i in graph.initializer if i.data_type == TensorProto.BFLOAT16]
     assert bf16 and sum(n.op_type == "Cast" for n in graph.node) >= len(bf16)
-    fp32_size = (demo_bundle / "perception.onnx").stat().st_size
-    assert (work / "perception.onnx").stat().st_size < 0.6 * fp32_size
+    # The weights are what became bf16: nearly all of the fp32 graph's weight elements...
+    fp32_graph = onnx.load(str(demo_bundle / "perception.onnx")).graph
+    fp32_elements = sum(
+        _elements(i) for i in fp32_graph.initializer if i.data_type == TensorProto.FLOAT
+    )
+    bf16_elements = sum(_elements(i) for i in bf16)
+    assert bf16_elements >= 0.95 * fp32_elements
+    # ...and the file is smaller by most of what they saved (2 of their 4 bytes each), whatever
+    # the protobuf framing and the Cast nodes of the onnx release add.
+    saved = (demo_bundle / "perception.onnx").stat().st_size - (
+        work / "perception.onnx"
+    ).stat().st_size
+    assert saved >= 0.9 * 2 * bf16_elements
     report = check_parity(demo_model, runtime, random_inputs(demo_model, 2, seed=4))
     assert 0 < report.waypoint_error < REDUCED_TOLERANCE_M, report.summary()
 
