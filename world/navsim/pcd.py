@@ -34,7 +34,7 @@ class PCDError(ValueError):
     """A PCD file is missing, truncated or malformed; the message names the file."""
 
 
-def _parse_header(raw: bytes, path: Path) -> tuple[dict[str, list[str]], int]:
+def parse_header(raw: bytes, path: Path) -> tuple[dict[str, list[str]], int]:
     """Return the header (lower-case keys → value tokens) and the offset of the binary data."""
     header: dict[str, list[str]] = {}
     offset = 0
@@ -88,7 +88,7 @@ def read_pcd(path: str | Path) -> np.ndarray:
         raise PCDError(f"{path}: PCD file not found") from None
     except OSError as exc:
         raise PCDError(f"{path}: cannot read PCD file ({exc})") from exc
-    header, offset = _parse_header(raw, path)
+    header, offset = parse_header(raw, path)
     if header["data"] != ["binary"]:
         raise PCDError(f"{path}: DATA must be 'binary', got {' '.join(header['data'])!r}")
     try:
