@@ -28,14 +28,15 @@ from http_server import run_clients, running
 from PIL import Image
 from results_io import emit, machine
 
+from artemis.core.config import CAMERA_NAMES
+
 ROOT = Path(__file__).resolve().parents[1]
-CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
 
 
 def scene_body(seed: int = 0, points: int = 4000) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     cameras = {}
-    for name in CAMERAS:
+    for name in CAMERA_NAMES:
         buffer = io.BytesIO()
         Image.fromarray(rng.integers(0, 255, (270, 480, 3), dtype=np.uint8)).save(buffer, "JPEG")
         cameras[name] = base64.b64encode(buffer.getvalue()).decode()

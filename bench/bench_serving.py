@@ -45,10 +45,10 @@ from http_server import run_clients, running
 from PIL import Image
 from results_io import emit, machine
 
+from artemis.core.config import CAMERA_NAMES
 from artemis_client.binary import binary_body
 
 ROOT = Path(__file__).resolve().parents[1]
-CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
 STAGES = ("decode", "features", "perception", "bev_kv", "decoder", "refinement", "runtime")
 
 
@@ -113,7 +113,7 @@ def scene_payload(width: int, height: int, points: int, seed: int = 4) -> Payloa
         scene = loader.get_scene(loader.tokens[0])
         i = scene.current_index
         cameras = {}
-        for name in CAMERAS:
+        for name in CAMERA_NAMES:
             buffer = io.BytesIO()
             Image.fromarray(scene.camera_image(i, name)).save(buffer, "JPEG", quality=90)
             cameras[name] = buffer.getvalue()

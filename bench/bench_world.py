@@ -29,14 +29,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from results_io import emit, machine
 
-from artemis.core.config import FeatureConfig
+from artemis.core.config import CAMERA_NAMES, FeatureConfig
 from artemis.core.features import lidar_bev, stitch_cameras
 from artemis.world.navsim.scene import SceneFilter, SceneLoader
 from artemis.world.synthetic import writer
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.generate import generate_log, register_split, write_all_maps
 
-FRONT = ("CAM_F0", "CAM_L0", "CAM_R0")
+FRONT = tuple(name.upper() for name in CAMERA_NAMES)
 SETTINGS: dict[str, Callable[[WorldConfig], WorldConfig]] = {
     "640x360, 8 cameras (default)": lambda c: c,
     "1920x1080, 8 cameras (NAVSIM native)": lambda c: c.with_image_size(1920, 1080),

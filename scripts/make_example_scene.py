@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from artemis.core.config import DRIVING_COMMANDS, FeatureConfig
+from artemis.core.config import CAMERA_NAMES, DRIVING_COMMANDS, FeatureConfig
 from artemis.world.navsim.scene import SceneFilter, SceneLoader
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.generate import generate_log
@@ -26,7 +26,7 @@ from artemis.world.targets import trajectory_target
 
 ROOT = Path(__file__).resolve().parents[1]
 SPLIT, SEED, LOG_INDEX, TOKEN = "test", 2, 0, "630b29cab287dedd"
-CAMERAS = ("CAM_L0", "CAM_F0", "CAM_R0")
+CAMERAS = tuple(name.upper() for name in CAMERA_NAMES)  # the file names: CAM_L0.jpg, ...
 
 
 def write_scene(out: Path) -> dict:

@@ -17,6 +17,7 @@ import torch
 from PIL import Image
 
 import artemis.evaluate
+from artemis.core.config import CAMERA_NAMES
 from artemis.evaluate import main
 from artemis.model.baselines import (
     EgoMLPConfig,
@@ -33,7 +34,7 @@ from artemis.world.navsim.pcd import write_pcd
 from artemis.world.navsim.scene import SceneLoader
 from artemis.world.scoring.evaluate import NAVTEST_FILTER
 
-CAMERAS = ("CAM_L0", "CAM_F0", "CAM_R0")
+CAMERAS = tuple(name.upper() for name in CAMERA_NAMES)
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
-"""``read_pcd``: binary pcd headers it cannot read are refused with an error naming the file."""
+"""``read_pcd``: binary pcd headers it cannot read are refused with an error naming the file;
+the SDK's one camera tuple, and that it names the planner's cameras."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from artemis.core.config import CAMERA_NAMES
+from artemis_client import builders, cli, plot
 from artemis_client.builders import read_pcd
 
 POINTS = np.array([[1.0, 2.0, 3.0, 0.5], [4.0, 5.0, 6.0, 0.25]], dtype="<f4")
@@ -65,3 +68,20 @@ def test_missing_header_field_is_named(tmp_path: Path) -> None:
     path = write_pcd(tmp_path / "no_type.pcd", fields, POINTS.tobytes())
     with pytest.raises(ValueError, match=r"lacks \['TYPE'\]"):
         read_pcd(path)
+
+
+def test_one_camera_tuple_names_the_planners_cameras(tmp_path: Path) -> None:
+    assert builders.CAMERAS == CAMERA_NAMES  # the SDK cannot import core: the same names
+    assert plot.CAMERAS is builders.CAMERAS
+    flags = [f"--{name.replace('_', '-')}" for name in builders.CAMERAS]
+    assert flags == ["--cam-l0", "--cam-f0", "--cam-r0"]
+    argv = [
+        "plan",
+        *(arg for flag in flags for arg in (flag, str(tmp_path / flag))),
+        "--lidar",
+        "x",
+    ]
+    args = cli._parser().parse_args(argv)
+    assert [getattr(args, name) for name in builders.CAMERAS] == [str(tmp_path / f) for f in flags]
+    with pytest.raises(SystemExit, match="--cam-f0 --lidar"):
+        cli._builder(cli._parser().parse_args(["plan", "--cam-l0", "l.jpg", "--cam-r0", "r.jpg"]))

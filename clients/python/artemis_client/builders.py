@@ -16,6 +16,7 @@ import numpy as np
 from artemis_client.models import DrivingCommand, EgoIn, LidarIn, OptionsIn, PlanRequest
 from artemis_client.pcd import read_pcd
 
+#: The cameras a plan request carries (NAVSIM's three front cameras), left to right.
 CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
 IMAGE_FORMATS = ("JPEG", "PNG")  # what the service decodes
 COMMANDS: tuple[DrivingCommand, ...] = ("left", "straight", "right", "unknown")

@@ -20,6 +20,7 @@ from typing import Any
 
 from artemis_client._core import RetryPolicy
 from artemis_client.builders import (
+    CAMERAS,
     PlanRequestBuilder,
     TokenNotFoundError,
     request_from_folder,
@@ -56,8 +57,8 @@ def _plan_arguments(p: argparse.ArgumentParser) -> None:
         "--folder", metavar="DIR", help="a scene folder (CAM_L0/F0/R0.jpg, lidar.pcd, scene.json)"
     )
     p.add_argument("--split", default="test")
-    for cam in ("l0", "f0", "r0"):
-        p.add_argument(f"--cam-{cam}", metavar="IMAGE")
+    for name in CAMERAS:
+        p.add_argument(f"--{name.replace('_', '-')}", metavar="IMAGE")
     p.add_argument("--lidar", metavar="PCD")
     p.add_argument("--velocity", nargs=2, type=float, default=(0.0, 0.0))
     p.add_argument("--acceleration", nargs=2, type=float, default=(0.0, 0.0))
@@ -85,17 +86,13 @@ def _builder(args: argparse.Namespace) -> PlanRequestBuilder:
     elif args.folder:
         builder = request_from_folder(args.folder)
     else:
-        missing = [
-            f"--{n.replace('_', '-')}"
-            for n in ("cam_l0", "cam_f0", "cam_r0", "lidar")
-            if not getattr(args, n)
-        ]
+        missing = [f"--{n.replace('_', '-')}" for n in (*CAMERAS, "lidar") if not getattr(args, n)]
         if missing:
             raise SystemExit(
                 f"artemis-client plan: give --folder DIR, --scene DIR TOKEN or {' '.join(missing)}"
             )
         builder = PlanRequestBuilder().ego(args.velocity, args.acceleration, args.command)
-        builder.cameras({"cam_l0": args.cam_l0, "cam_f0": args.cam_f0, "cam_r0": args.cam_r0})
+        builder.cameras({name: getattr(args, name) for name in CAMERAS})
         builder.lidar(args.lidar)
     plot = bool(args.plot)
     return builder.options(

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from artemis_client.builders import CAMERAS
 from artemis_client.models import PerceptionOut, PlanRequest, PlanResponse, poses_to_array
 
-CAMERAS = ("cam_l0", "cam_f0", "cam_r0")
 PLAN_COLOUR = "#d62728"
 REFERENCE_COLOUR = "black"
 # Distinct from the plan's red and from each other (tab10 without red).
