@@ -11,6 +11,7 @@ FOLDERS = {
     "model": "artemis.model",
     "export": "artemis.export",
     "service": "artemis.service",
+    "sim": "artemis.sim",
     "navsim_agent": "artemis.navsim_agent",
 }
 
