@@ -2,7 +2,8 @@
 
 It builds requests, maps responses to typed results or typed errors, and decides retries:
 exponential backoff with full jitter on connection errors, 429 and 503, honouring
-``Retry-After`` (never waiting longer than ``max_backoff_s``).
+``Retry-After`` (never waiting longer than ``max_backoff_s``). Both clients' request loops
+only send and sleep; :class:`Retries` does the rest.
 """
 
 from __future__ import annotations
@@ -45,6 +46,23 @@ class RetryPolicy:
         return isinstance(error, ConnectionFailedError | OverloadedError) and not isinstance(
             error, TimeoutError
         )
+
+
+@dataclass
+class Retries:
+    """One call's retries under ``policy``: it counts the attempts and, after a failed one,
+    gives the wait before the next, or raises the typed error where the policy gives up."""
+
+    policy: RetryPolicy
+    attempt: int = 0
+
+    def wait_after(self, failure: httpx.HTTPError | ArtemisError) -> float:
+        error = transport_error(failure) if isinstance(failure, httpx.HTTPError) else failure
+        if not self.policy.should_retry(self.attempt, error):
+            raise error
+        delay = self.policy.delay(self.attempt, error)
+        self.attempt += 1
+        return delay
 
 
 @dataclass

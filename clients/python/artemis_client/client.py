@@ -8,7 +8,7 @@ from typing import Any
 
 import httpx
 
-from artemis_client._core import ClientSettings, RetryPolicy, check_response, transport_error
+from artemis_client._core import ClientSettings, Retries, RetryPolicy, check_response
 from artemis_client.binary import binary_plan_body
 from artemis_client.builders import PlanRequestBuilder
 from artemis_client.errors import ArtemisError, TimeoutError
@@ -82,18 +82,13 @@ class ArtemisClient(_Base):
         self._http.close()
 
     def _request(self, method: str, path: str, **kwargs: Any) -> Any:
-        attempt = 0
+        retries = Retries(self.settings.retry)
         while True:
             try:
                 return check_response(self._http.request(method, path, **kwargs))
-            except httpx.HTTPError as exc:
-                error: ArtemisError = transport_error(exc)
-            except ArtemisError as exc:
-                error = exc
-            if not self.settings.retry.should_retry(attempt, error):
-                raise error
-            time.sleep(self.settings.retry.delay(attempt, error))
-            attempt += 1
+            except (httpx.HTTPError, ArtemisError) as exc:
+                failure = exc
+            time.sleep(retries.wait_after(failure))
 
     def plan(self, request: PlanInput) -> PlanResponse:
         request = _built(request)
@@ -150,18 +145,13 @@ class AsyncArtemisClient(_Base):
         await self._http.aclose()
 
     async def _request(self, method: str, path: str, **kwargs: Any) -> Any:
-        attempt = 0
+        retries = Retries(self.settings.retry)
         while True:
             try:
                 return check_response(await self._http.request(method, path, **kwargs))
-            except httpx.HTTPError as exc:
-                error: ArtemisError = transport_error(exc)
-            except ArtemisError as exc:
-                error = exc
-            if not self.settings.retry.should_retry(attempt, error):
-                raise error
-            await asyncio.sleep(self.settings.retry.delay(attempt, error))
-            attempt += 1
+            except (httpx.HTTPError, ArtemisError) as exc:
+                failure = exc
+            await asyncio.sleep(retries.wait_after(failure))
 
     async def plan(self, request: PlanInput) -> PlanResponse:
         request = _built(request)
