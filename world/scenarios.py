@@ -16,6 +16,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from artemis.world.layouts import LAYOUTS
 
 SCENARIO_DIR = "scenarios"
@@ -153,3 +155,115 @@ def mix_counts(labels: Sequence[ScenarioLabel]) -> dict[str, dict[str, int]]:
         for event in EVENTS:
             counts["event"][event] += bool(label.events.get(event))
     return counts
+
+
+#: NAVSIM's history: the current frame and 3 before it (1.5 s at 2 Hz).
+HISTORY_FRAMES = 3
+
+
+@dataclass(frozen=True)
+class ClosedLoopScenario:
+    """A closed-loop start: frame ``start_frame`` of a labelled log, a valid navtest token (its
+    1.5 s of history and 4 s of future lie inside the log), so open and closed loop can be
+    compared on the same start."""
+
+    log_name: str
+    start_frame: int
+    token: str
+    layout: str
+    manoeuvre: str
+    events: tuple[str, ...]
+
+    @property
+    def scenario_id(self) -> str:
+        return f"{self.log_name}@{self.start_frame:03d}"
+
+    @property
+    def stratum(self) -> tuple[str, str]:
+        return self.layout, self.manoeuvre
+
+
+def closed_loop_scenarios(
+    labels: Mapping[str, ScenarioLabel],
+    frame_tokens: Mapping[str, Sequence[str]],
+    stride: int = 10,
+    horizon_frames: int = 30,
+) -> list[ClosedLoopScenario]:
+    """Every start of every labelled log: frames ``HISTORY_FRAMES``, ``+stride``, ... that keep
+    :data:`FUTURE_FRAMES` logged frames ahead. ``frame_tokens`` is each log's frame tokens in
+    order; events are those active over ``horizon_frames`` (15 s at 2 Hz by default)."""
+    if stride < 1:
+        raise ValueError(f"stride must be at least 1, got {stride}")
+    out = []
+    for log_name in sorted(labels):
+        label, tokens = labels[log_name], frame_tokens.get(log_name, ())
+        for start in range(HISTORY_FRAMES, len(tokens) - FUTURE_FRAMES, stride):
+            events = label.events_between(start, start + horizon_frames)
+            out.append(
+                ClosedLoopScenario(
+                    log_name, start, tokens[start], label.layout, label.manoeuvre, events
+                )
+            )
+    return out
+
+
+def stratified_draw(
+    scenarios: Sequence[ClosedLoopScenario],
+    count: int,
+    seed: int = 0,
+    layout_weights: Mapping[str, float] | None = None,
+) -> list[ClosedLoopScenario]:
+    """``count`` scenarios in a fixed mix: the layouts by ``layout_weights`` (equal by default),
+    each layout's share split equally over its manoeuvres, quotas by largest remainder over the
+    strata present, drawn without replacement by ``seed``. A stratum with fewer scenarios than
+    its quota gives all it has and the rest goes to the others by the same rule. Sorted by id."""
+    if count < 1:
+        raise ValueError(f"count must be at least 1, got {count}")
+    by_stratum: dict[tuple[str, str], list[ClosedLoopScenario]] = {}
+    for scenario in sorted(scenarios, key=lambda s: s.scenario_id):
+        by_stratum.setdefault(scenario.stratum, []).append(scenario)
+    weights = dict.fromkeys(LAYOUTS, 1.0) if layout_weights is None else dict(layout_weights)
+    unknown = sorted(set(weights) - set(LAYOUTS))
+    if unknown:
+        raise ValueError(f"unknown layouts {unknown}; known {LAYOUTS}")
+    manoeuvres: dict[str, int] = {}
+    for layout, _ in by_stratum:
+        manoeuvres[layout] = manoeuvres.get(layout, 0) + 1
+    share = {
+        stratum: weights.get(stratum[0], 0.0) / manoeuvres[stratum[0]] for stratum in by_stratum
+    }
+    rng = np.random.default_rng(seed)
+    pools = {k: [v[i] for i in rng.permutation(len(v))] for k, v in sorted(by_stratum.items())}
+    quota = dict.fromkeys(pools, 0)
+    left = min(count, sum(len(p) for p in pools.values()))
+    while left > 0:
+        open_ = [k for k in pools if quota[k] < len(pools[k]) and share[k] > 0]
+        if not open_:
+            break
+        total = sum(share[k] for k in open_)
+        exact = {k: left * share[k] / total for k in open_}
+        grant = {k: min(int(exact[k]), len(pools[k]) - quota[k]) for k in open_}
+        if sum(grant.values()) == 0:
+            best = max(open_, key=lambda k: (exact[k] - int(exact[k]), share[k], k))
+            grant[best] = 1
+        for k, g in grant.items():
+            quota[k] += g
+        left -= sum(grant.values())
+    chosen = [s for k, pool in pools.items() for s in pool[: quota[k]]]
+    return sorted(chosen, key=lambda s: s.scenario_id)
+
+
+def list_closed_loop(
+    data_root: Path, split: str, stride: int = 10, horizon_frames: int = 30
+) -> list[ClosedLoopScenario]:
+    """The closed-loop starts of a split's labelled logs (:func:`closed_loop_scenarios`); a
+    split without sidecars has none."""
+    from artemis.world.navsim.logs import list_logs, load_log
+
+    labels = read_scenarios(data_root, split)
+    tokens = {
+        path.stem: [str(frame["token"]) for frame in load_log(path)]
+        for path in list_logs(data_root, split)
+        if path.stem in labels
+    }
+    return closed_loop_scenarios(labels, tokens, stride, horizon_frames)
