@@ -1,6 +1,7 @@
 """The README's code runs as written: its Python blocks against a real ``artemis serve`` of the
 shipped bundle, its "Try it" shell commands for real, and every other command it shows names a
-program, make target or sub-command that exists."""
+program, make target or sub-command that exists. It opens with the two commands and fits on a
+page: the rest lives in docs/."""
 
 from __future__ import annotations
 
@@ -32,6 +33,8 @@ RUN_AS_WRITTEN = (
     ".venv/bin/artemis world tokens --data data --split test --command right",
     f".venv/bin/artemis-client plan --scene data {EXAMPLE_TOKEN} --split test --plot plan.png",
 )
+MAX_BYTES = 10 * 1024
+FIRST_COMMANDS = ["make serve", "make test"]
 PROGRAMS = {"make", "docker", "podman", "artemis", "artemis-client", "torchrun"}
 CLIENT_ACTIONS = {"plan", "experts", "model", "health"}
 
@@ -130,3 +133,10 @@ def test_other_commands_name_what_exists() -> None:
             assert words[1] in COMMANDS, f"{command!r}: no such artemis command"
         elif program == "artemis-client":
             assert words[1] in CLIENT_ACTIONS, f"{command!r}: no such artemis-client action"
+
+
+def test_readme_opens_with_the_two_commands_and_fits_on_a_page() -> None:
+    size = len(README.read_bytes())
+    assert size <= MAX_BYTES, f"README.md is {size} bytes: move detail into docs/ (≤ {MAX_BYTES})"
+    first = code_blocks("bash")[0]
+    assert [re.sub(r"\s+#.*$", "", line) for line in first.splitlines()] == FIRST_COMMANDS, first
