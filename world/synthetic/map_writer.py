@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyogrio
@@ -20,180 +21,211 @@ import shapely
 from pyogrio.raw import write
 
 from artemis.world.synthetic.config import LOCATIONS, MAPS_JSON
-from artemis.world.synthetic.roads import Network
+from artemis.world.synthetic.roads import Lane, Network
 
 FIXED_DATE = "2021-01-01T00:00:00.000Z"
 TURN_TYPES = {"straight": 0, "left": 1, "right": 2}
 
 
-def network_layers(nets: list[Network]) -> dict[str, tuple[str, list, dict[str, list]]]:
+Layer = tuple[str, list, dict[str, list]]
+NAN = float("nan")
+# Layer name → (geometry type, columns besides the feature id), in the order they are written.
+SCHEMA: dict[str, tuple[str, tuple[str, ...]]] = {
+    "lanes_polygons": (
+        "Polygon",
+        (
+            "lane_fid",
+            "lane_group_fid",
+            "lane_index",
+            "lane_type_fid",
+            "width",
+            "speed_limit_mps",
+            "left_boundary_fid",
+            "right_boundary_fid",
+        ),
+    ),
+    "baseline_paths": ("LineString", ("lane_fid", "path_type_fid", "lane_connector_fid")),
+    "lane_connectors": (
+        "LineString",
+        (
+            "exit_lane_fid",
+            "entry_lane_fid",
+            "exit_lane_group_fid",
+            "entry_lane_group_fid",
+            "lane_group_connector_fid",
+            "speed_limit_mps",
+            "traffic_light_stop_line_fids",
+            "turn_type_fid",
+            "intersection_fid",
+        ),
+    ),
+    "gen_lane_connectors_scaled_width_polygons": (
+        "Polygon",
+        ("lane_connector_fid", "left_boundary_fid", "right_boundary_fid"),
+    ),
+    "boundaries": ("LineString", ("boundary_type_fid",)),
+    "lane_groups_polygons": ("Polygon", ("from_edge_fid", "to_edge_fid")),
+    "lane_group_connectors": (
+        "Polygon",
+        ("from_lane_group_fid", "to_lane_group_fid", "intersection_fid"),
+    ),
+    "intersections": ("Polygon", ("intersection_type_fid", "is_signaled")),
+    "stop_polygons": ("Polygon", ("stop_polygon_type_fid", "lane_fid", "lane_connector_fid")),
+    "crosswalks": ("Polygon", ()),
+    "walkways": ("Polygon", ()),
+    "carpark_areas": ("Polygon", ()),
+    "generic_drivable_areas": ("Polygon", ()),
+    "road_segments": ("Polygon", ()),
+}
+
+
+class _Layers:
+    """The layers being filled: a row appends a geometry, its feature id and every column."""
+
+    def __init__(self) -> None:
+        self.tables: dict[str, Layer] = {
+            name: (gtype, [], {"__fid__": [], **{c: [] for c in cols}})
+            for name, (gtype, cols) in SCHEMA.items()
+        }
+
+    def add(self, name: str, geometry: Any, fid: int, **values: Any) -> None:
+        _, geometries, columns = self.tables[name]
+        if values.keys() != set(SCHEMA[name][1]):
+            raise ValueError(f"{name}: a row needs {SCHEMA[name][1]}, got {tuple(values)}")
+        geometries.append(geometry)
+        columns["__fid__"].append(fid)
+        for column, value in values.items():
+            columns[column].append(value)
+
+
+def network_layers(nets: list[Network]) -> dict[str, Layer]:
     """Layer name → (geometry type, geometries, columns incl. "__fid__")."""
-    L: dict[str, tuple[str, list, dict[str, list]]] = {}
-
-    def add(name: str, gtype: str, cols: tuple[str, ...]) -> tuple[list, dict[str, list]]:
-        if name not in L:
-            L[name] = (gtype, [], {"__fid__": [], **{c: [] for c in cols}})
-        return L[name][1], L[name][2]
-
-    schema = {
-        "lanes_polygons": (
-            "Polygon",
-            (
-                "lane_fid",
-                "lane_group_fid",
-                "lane_index",
-                "lane_type_fid",
-                "width",
-                "speed_limit_mps",
-                "left_boundary_fid",
-                "right_boundary_fid",
-            ),
-        ),
-        "baseline_paths": ("LineString", ("lane_fid", "path_type_fid", "lane_connector_fid")),
-        "lane_connectors": (
-            "LineString",
-            (
-                "exit_lane_fid",
-                "entry_lane_fid",
-                "exit_lane_group_fid",
-                "entry_lane_group_fid",
-                "lane_group_connector_fid",
-                "speed_limit_mps",
-                "traffic_light_stop_line_fids",
-                "turn_type_fid",
-                "intersection_fid",
-            ),
-        ),
-        "gen_lane_connectors_scaled_width_polygons": (
-            "Polygon",
-            ("lane_connector_fid", "left_boundary_fid", "right_boundary_fid"),
-        ),
-        "boundaries": ("LineString", ("boundary_type_fid",)),
-        "lane_groups_polygons": ("Polygon", ("from_edge_fid", "to_edge_fid")),
-        "lane_group_connectors": (
-            "Polygon",
-            ("from_lane_group_fid", "to_lane_group_fid", "intersection_fid"),
-        ),
-        "intersections": ("Polygon", ("intersection_type_fid", "is_signaled")),
-        "stop_polygons": ("Polygon", ("stop_polygon_type_fid", "lane_fid", "lane_connector_fid")),
-        "crosswalks": ("Polygon", ()),
-        "walkways": ("Polygon", ()),
-        "carpark_areas": ("Polygon", ()),
-        "generic_drivable_areas": ("Polygon", ()),
-        "road_segments": ("Polygon", ()),
-    }
-    for name, (gtype, cols) in schema.items():
-        add(name, gtype, cols)
+    layers = _Layers()
     for net in nets:
-        for lane in sorted(net.lanes.values(), key=lambda la: la.id):
-            g, c = L["baseline_paths"][1], L["baseline_paths"][2]
-            g.append(shapely.LineString(lane.centerline))
-            c["__fid__"].append(lane.baseline_id)
-            c["path_type_fid"].append(0)
-            if lane.kind == "lane":
-                c["lane_fid"].append(float(lane.id))
-                c["lane_connector_fid"].append(float("nan"))
-                g, c = L["lanes_polygons"][1], L["lanes_polygons"][2]
-                g.append(lane.polygon)
-                for k, v in (
-                    ("__fid__", lane.id),
-                    ("lane_fid", lane.id),
-                    ("lane_group_fid", lane.group),
-                    ("lane_index", lane.index),
-                    ("lane_type_fid", 0),
-                    ("width", float(lane.width)),
-                    ("speed_limit_mps", float(lane.speed_limit)),
-                    ("left_boundary_fid", lane.left_boundary),
-                    ("right_boundary_fid", lane.right_boundary),
-                ):
-                    c[k].append(v)
-                continue
-            c["lane_fid"].append(float("nan"))
-            c["lane_connector_fid"].append(float(lane.id))
-            pred, succ = net.lanes[lane.predecessors[0]], net.lanes[lane.successors[0]]
-            node = net.nodes[lane.node]
-            g, c = L["lane_connectors"][1], L["lane_connectors"][2]
-            g.append(shapely.LineString(lane.centerline))
-            row = {
-                "__fid__": lane.id,
-                "exit_lane_fid": pred.id,
-                "entry_lane_fid": succ.id,
-                "exit_lane_group_fid": pred.group,
-                "entry_lane_group_fid": succ.group,
-                "lane_group_connector_fid": lane.group,
-                "speed_limit_mps": float(lane.speed_limit),
-                "traffic_light_stop_line_fids": ",".join(str(s) for s in lane.stop_lines),
-                "turn_type_fid": TURN_TYPES[lane.turn],
-                "intersection_fid": node.intersection,
-            }
-            for k, v in row.items():
-                c[k].append(v)
-            g, c = (
-                L["gen_lane_connectors_scaled_width_polygons"][1],
-                L["gen_lane_connectors_scaled_width_polygons"][2],
+        _add_lanes(layers, net)
+        _add_boundaries(layers, net)
+        _add_lane_groups(layers, net)
+        _add_intersections(layers, net)
+        _add_stop_lines(layers, net)
+        _add_areas(layers, net)
+    return layers.tables
+
+
+def _add_lanes(layers: _Layers, net: Network) -> None:
+    """Every lane and connector: its baseline path and its polygon; connectors also get their
+    lane_connectors row."""
+    for lane in sorted(net.lanes.values(), key=lambda la: la.id):
+        is_lane = lane.kind == "lane"
+        layers.add(
+            "baseline_paths",
+            shapely.LineString(lane.centerline),
+            lane.baseline_id,
+            lane_fid=float(lane.id) if is_lane else NAN,
+            path_type_fid=0,
+            lane_connector_fid=NAN if is_lane else float(lane.id),
+        )
+        if is_lane:
+            layers.add(
+                "lanes_polygons",
+                lane.polygon,
+                lane.id,
+                lane_fid=lane.id,
+                lane_group_fid=lane.group,
+                lane_index=lane.index,
+                lane_type_fid=0,
+                width=float(lane.width),
+                speed_limit_mps=float(lane.speed_limit),
+                left_boundary_fid=lane.left_boundary,
+                right_boundary_fid=lane.right_boundary,
             )
-            g.append(lane.polygon)
-            for k, v in (
-                ("__fid__", lane.polygon_id),
-                ("lane_connector_fid", lane.id),
-                ("left_boundary_fid", lane.left_boundary),
-                ("right_boundary_fid", lane.right_boundary),
-            ):
-                c[k].append(v)
-        for bid, (line, kind) in sorted(net.boundaries.items()):
-            g, c = L["boundaries"][1], L["boundaries"][2]
-            g.append(shapely.LineString(line))
-            c["__fid__"].append(bid)
-            c["boundary_type_fid"].append(kind)
-        for group in sorted(net.groups.values(), key=lambda gr: gr.id):
-            if group.kind == "roadblock":
-                g, c = L["lane_groups_polygons"][1], L["lane_groups_polygons"][2]
-                g.append(group.polygon)
-                c["__fid__"].append(group.id)
-                c["from_edge_fid"].append(float("nan"))
-                c["to_edge_fid"].append(float("nan"))
-            else:
-                g, c = L["lane_group_connectors"][1], L["lane_group_connectors"][2]
-                g.append(group.polygon)
-                for k, v in (
-                    ("__fid__", group.id),
-                    ("from_lane_group_fid", group.from_group),
-                    ("to_lane_group_fid", group.to_group),
-                    ("intersection_fid", net.nodes[group.start_node].intersection),
-                ):
-                    c[k].append(v)
-        for node in sorted(net.nodes.values(), key=lambda n: n.id):
-            if node.intersection is not None:
-                g, c = L["intersections"][1], L["intersections"][2]
-                g.append(net.intersections[node.intersection])
-                for k, v in (
-                    ("__fid__", node.intersection),
-                    ("intersection_type_fid", 1 if node.signalized else 0),
-                    ("is_signaled", int(node.signalized)),
-                ):
-                    c[k].append(v)
-        for sl in sorted(net.stop_lines.values(), key=lambda x: x.id):
-            g, c = L["stop_polygons"][1], L["stop_polygons"][2]
-            g.append(sl.polygon)
-            succ = sorted(net.lanes[sl.lane].successors)
-            for k, v in (
-                ("__fid__", sl.id),
-                ("stop_polygon_type_fid", sl.kind),
-                ("lane_fid", sl.lane),
-                ("lane_connector_fid", succ[0] if succ else sl.lane),
-            ):
-                c[k].append(v)
-        for name, items in (
-            ("crosswalks", net.crosswalks),
-            ("walkways", net.walkways),
-            ("carpark_areas", net.carparks),
-            ("road_segments", net.road_segments),
-        ):
-            g, c = L[name][1], L[name][2]
-            for fid, poly in sorted(items.items()):
-                g.append(poly)
-                c["__fid__"].append(fid)
-    return L
+        else:
+            _add_connector(layers, net, lane)
+
+
+def _add_connector(layers: _Layers, net: Network, lane: Lane) -> None:
+    pred, succ = net.lanes[lane.predecessors[0]], net.lanes[lane.successors[0]]
+    layers.add(
+        "lane_connectors",
+        shapely.LineString(lane.centerline),
+        lane.id,
+        exit_lane_fid=pred.id,
+        entry_lane_fid=succ.id,
+        exit_lane_group_fid=pred.group,
+        entry_lane_group_fid=succ.group,
+        lane_group_connector_fid=lane.group,
+        speed_limit_mps=float(lane.speed_limit),
+        traffic_light_stop_line_fids=",".join(str(s) for s in lane.stop_lines),
+        turn_type_fid=TURN_TYPES[lane.turn],
+        intersection_fid=net.nodes[lane.node].intersection,
+    )
+    layers.add(
+        "gen_lane_connectors_scaled_width_polygons",
+        lane.polygon,
+        lane.polygon_id,
+        lane_connector_fid=lane.id,
+        left_boundary_fid=lane.left_boundary,
+        right_boundary_fid=lane.right_boundary,
+    )
+
+
+def _add_boundaries(layers: _Layers, net: Network) -> None:
+    for bid, (line, kind) in sorted(net.boundaries.items()):
+        layers.add("boundaries", shapely.LineString(line), bid, boundary_type_fid=kind)
+
+
+def _add_lane_groups(layers: _Layers, net: Network) -> None:
+    """Roadblocks (lane_groups_polygons) and the roadblock connectors between them."""
+    for group in sorted(net.groups.values(), key=lambda gr: gr.id):
+        if group.kind == "roadblock":
+            layers.add(
+                "lane_groups_polygons", group.polygon, group.id, from_edge_fid=NAN, to_edge_fid=NAN
+            )
+        else:
+            layers.add(
+                "lane_group_connectors",
+                group.polygon,
+                group.id,
+                from_lane_group_fid=group.from_group,
+                to_lane_group_fid=group.to_group,
+                intersection_fid=net.nodes[group.start_node].intersection,
+            )
+
+
+def _add_intersections(layers: _Layers, net: Network) -> None:
+    for node in sorted(net.nodes.values(), key=lambda n: n.id):
+        if node.intersection is not None:
+            layers.add(
+                "intersections",
+                net.intersections[node.intersection],
+                node.intersection,
+                intersection_type_fid=1 if node.signalized else 0,
+                is_signaled=int(node.signalized),
+            )
+
+
+def _add_stop_lines(layers: _Layers, net: Network) -> None:
+    for sl in sorted(net.stop_lines.values(), key=lambda x: x.id):
+        succ = sorted(net.lanes[sl.lane].successors)
+        layers.add(
+            "stop_polygons",
+            sl.polygon,
+            sl.id,
+            stop_polygon_type_fid=sl.kind,
+            lane_fid=sl.lane,
+            lane_connector_fid=succ[0] if succ else sl.lane,
+        )
+
+
+def _add_areas(layers: _Layers, net: Network) -> None:
+    """The polygon-only layers: crosswalks, walkways, car parks and road segments."""
+    for name, items in (
+        ("crosswalks", net.crosswalks),
+        ("walkways", net.walkways),
+        ("carpark_areas", net.carparks),
+        ("road_segments", net.road_segments),
+    ):
+        for fid, poly in sorted(items.items()):
+            layers.add(name, poly, fid)
 
 
 def write_gpkg(path: Path, nets: list[Network], epsg: int, version: str) -> None:

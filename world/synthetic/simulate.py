@@ -119,115 +119,169 @@ def spawn_buildings(
 
 
 def simulate_log(
-    net: Network, cfg: WorldConfig, n_frames: int, rng: np.random.Generator
+    net: Network, config: WorldConfig, n_frames: int, rng: np.random.Generator
 ) -> SimResult:
     """Run the world and return the keyframes (2 Hz) of one log."""
-    tc, ec = cfg.traffic, cfg.ego
-    plan = plan_ego(net, ec, rng, cfg.mix.turns)
-    limit0 = net.lanes[int(plan.lane_at[0])].speed_limit
-    ego = make_ego(plan, ec, limit0, rng)
-    duration = (n_frames - 1) / cfg.keyframe_hz + cfg.warmup_s
-    traffic = spawn_traffic(
-        net, tc, rng, 0, plan.path[:40], plan.path, path_length=25.0 * duration + 100.0
-    )
-    peds = spawn_pedestrians(net, tc, rng)
-    statics = spawn_static(net, tc, rng)
-    scenery = spawn_buildings(net, rng, tc.buildings_per_100m)
-    signals = Signals(net, tc, rng)
-    conflicts = conflict_sets(net)
-    crossings: dict[tuple[int, int], tuple[float, float] | None] = {}
-    crosswalk_setback = cfg.road.crosswalk_width / 2 + 1.0
-    vehicles = [ego, *traffic]
-    setbacks = stop_setbacks(net)
-    entries = {f.index: f.connector_entries(net, setbacks) for f in vehicles}
-    junctions = {
-        f.index: [(s_c, s_c + net.lanes[c].length, s_stop) for s_c, c, s_stop in entries[f.index]]
-        for f in vehicles
-    }
-    limits = {
-        f.index: np.array([net.lanes[int(lid)].speed_limit for lid in f.lane_at]) for f in vehicles
-    }
-    curve_v = {
-        f.index: np.sqrt(
-            (ec.max_lateral_accel if f is ego else tc.max_lateral_accel)
-            / np.maximum(np.abs(f.kappa_at), 1e-4)
-        )
-        for f in vehicles
-    }
-    ego_v = np.minimum(limits[ego.index] * ego.desired_factor, curve_v[ego.index])
-    _align_ego_signal(ego, entries[ego.index], signals, ego_v, cfg, rng)
-    dt = 1.0 / cfg.sim_hz
-    warm = round(cfg.warmup_s * cfg.sim_hz)
-    n_steps = warm + (n_frames - 1) * cfg.steps_per_frame + 1
-    static_rows = np.array([[o.x, o.y, o.yaw, 0.0, o.length, o.width] for o in statics]).reshape(
-        -1, 6
-    )
+    sim = _Simulation(net, config, n_frames, rng)
+    warm = round(config.warmup_s * config.sim_hz)
+    n_steps = warm + (n_frames - 1) * config.steps_per_frame + 1
     keyframes: list[Keyframe] = []
     for step in range(n_steps):
-        t = (step - warm) * dt
-        alive = [f for f in vehicles if f.alive]
+        record = step >= warm and (step - warm) % config.steps_per_frame == 0
+        keyframe = sim.step((step - warm) * sim.dt, record)
+        if keyframe is not None:
+            keyframes.append(keyframe)
+    return SimResult(net, sim.plan, keyframes, sim.scenery)
+
+
+class _Simulation:
+    """One log's world in motion: the ego and traffic (IDM followers), pedestrians, static
+    objects and signals, with what each vehicle's path meets; ``step`` advances it one tick.
+    Everything random is drawn, in a fixed order, when it is set up."""
+
+    def __init__(
+        self, net: Network, config: WorldConfig, n_frames: int, rng: np.random.Generator
+    ) -> None:
+        tc, ec = config.traffic, config.ego
+        self.net, self.tc, self.ec = net, tc, ec
+        self.dt = 1.0 / config.sim_hz
+        self.plan = plan_ego(net, ec, rng, config.mix.turns)
+        limit0 = net.lanes[int(self.plan.lane_at[0])].speed_limit
+        self.ego = ego = make_ego(self.plan, ec, limit0, rng)
+        duration = (n_frames - 1) / config.keyframe_hz + config.warmup_s
+        path = self.plan.path
+        traffic = spawn_traffic(
+            net, tc, rng, 0, path[:40], path, path_length=25.0 * duration + 100.0
+        )
+        self.peds = spawn_pedestrians(net, tc, rng)
+        self.statics = spawn_static(net, tc, rng)
+        self.scenery = spawn_buildings(net, rng, tc.buildings_per_100m)
+        self.signals = Signals(net, tc, rng)
+        self.conflicts = conflict_sets(net)
+        self.crossings: dict[tuple[int, int], tuple[float, float] | None] = {}
+        self.crosswalk_setback = config.road.crosswalk_width / 2 + 1.0
+        self.vehicles = [ego, *traffic]
+        self._index_paths()
+        ego_v = np.minimum(self.limits[ego.index] * ego.desired_factor, self.curve_v[ego.index])
+        _align_ego_signal(ego, self.entries[ego.index], self.signals, ego_v, config, rng)
+        self.static_rows = np.array(
+            [[o.x, o.y, o.yaw, 0.0, o.length, o.width] for o in self.statics]
+        ).reshape(-1, 6)
+
+    def _index_paths(self) -> None:
+        """Per vehicle: its connector entries and junction spans along its path, and the speed
+        limit and comfortable curve speed at every path point."""
+        net, vehicles = self.net, self.vehicles
+        setbacks = stop_setbacks(net)
+        self.entries = {f.index: f.connector_entries(net, setbacks) for f in vehicles}
+        self.junctions = {
+            f.index: [
+                (s_c, s_c + net.lanes[c].length, s_stop) for s_c, c, s_stop in self.entries[f.index]
+            ]
+            for f in vehicles
+        }
+        self.limits = {
+            f.index: np.array([net.lanes[int(lid)].speed_limit for lid in f.lane_at])
+            for f in vehicles
+        }
+        self.curve_v = {
+            f.index: np.sqrt(
+                (self.ec.max_lateral_accel if f is self.ego else self.tc.max_lateral_accel)
+                / np.maximum(np.abs(f.kappa_at), 1e-4)
+            )
+            for f in vehicles
+        }
+
+    def step(self, t: float, record: bool) -> Keyframe | None:
+        """Advance every agent by ``dt`` from time ``t``; the keyframe at ``t`` if ``record``."""
+        alive = [f for f in self.vehicles if f.alive]
         rows = np.array([[*f.pose(), f.v, f.length, f.width] for f in alive])
         ped_rows = np.array(
-            [[*p.pose(), p.v, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1]] for p in peds]
+            [[*p.pose(), p.v, PEDESTRIAN_SIZE[0], PEDESTRIAN_SIZE[1]] for p in self.peds]
         ).reshape(-1, 6)
-        occupied: dict[int, list[tuple[int, float]]] = {}
-        for f in alive:
-            rear = f.s - f.length / 2
-            for s_entry, c, _ in entries[f.index]:
-                if s_entry < f.s + f.length / 2 and rear < s_entry + net.lanes[c].length:
-                    occupied.setdefault(c, []).append((f.index, rear - s_entry))
-        if step >= warm and (step - warm) % cfg.steps_per_frame == 0:
-            keyframes.append(
-                _keyframe(
-                    t,
-                    ego,
-                    alive,
-                    peds,
-                    statics,
-                    signals,
-                    tc.annotation_range_m,
-                    ec.rear_axle_to_center,
-                )
+        occupied = self._occupied(alive)
+        keyframe = None
+        if record:
+            keyframe = _keyframe(
+                t,
+                self.ego,
+                alive,
+                self.peds,
+                self.statics,
+                self.signals,
+                self.tc.annotation_range_m,
+                self.ec.rear_axle_to_center,
             )
         accel = {}
         for k, f in enumerate(alive):
-            others = np.concatenate([np.delete(rows, k, axis=0), ped_rows, static_rows])
-            obs = obstacles_on_path(f, others, tc.lookahead_m, tc.lateral_leader_margin)
-            obs += crosswalk_gaps(f, peds, crossings, crosswalk_setback, junctions[f.index])
-            stop = _stop_point(
-                f,
-                t,
-                entries,
-                occupied,
-                conflicts,
-                signals,
-                alive,
-                ec.comfortable_decel,
-                tc.conflict_horizon_s,
-                tc.ego_due_distance_m,
-            )
-            if stop is not None:
-                obs.append((stop, 0.0))
-            end_gap = f.s_table[-1] - f.s - f.length / 2
-            if f is ego and end_gap < tc.lookahead_m:
-                obs.append((end_gap, 0.0))
-            lo = int(np.searchsorted(f.s_table, f.s))
-            hi = int(np.searchsorted(f.s_table, f.s + max(f.v * 3.0, 12.0))) + 1
-            v0 = (
-                float(
-                    np.min(
-                        np.minimum(
-                            limits[f.index][lo:hi] * f.desired_factor, curve_v[f.index][lo:hi]
-                        )
-                    )
-                )
-                if hi > lo
-                else 1.0
-            )
-            a = idm(f.v, v0, np.inf, 0.0, tc)
-            for gap, vl in obs:
-                a = min(a, idm(f.v, v0, gap, f.v - vl, tc))
-            accel[f.index] = float(np.clip(a, -tc.idm_max_decel, tc.idm_accel))
+            others = np.concatenate([np.delete(rows, k, axis=0), ped_rows, self.static_rows])
+            accel[f.index] = self._acceleration(f, others, alive, occupied, t)
+        self._advance(alive, accel)
+        _step_pedestrians(self.peds, self.ego, t, self.dt)
+        return keyframe
+
+    def _occupied(self, alive: list[Follower]) -> dict[int, list[tuple[int, float]]]:
+        """Connector → (vehicle index, its rear's distance past the entry) of every vehicle
+        on it."""
+        occupied: dict[int, list[tuple[int, float]]] = {}
+        for f in alive:
+            rear = f.s - f.length / 2
+            for s_entry, c, _ in self.entries[f.index]:
+                if s_entry < f.s + f.length / 2 and rear < s_entry + self.net.lanes[c].length:
+                    occupied.setdefault(c, []).append((f.index, rear - s_entry))
+        return occupied
+
+    def _acceleration(
+        self,
+        f: Follower,
+        others: np.ndarray,
+        alive: list[Follower],
+        occupied: dict[int, list[tuple[int, float]]],
+        t: float,
+    ) -> float:
+        """IDM towards the desired speed, behind the nearest of every obstacle: leaders,
+        pedestrians, static objects, crosswalks, a stop point, and the end of the ego's path."""
+        tc, ec = self.tc, self.ec
+        obs = obstacles_on_path(f, others, tc.lookahead_m, tc.lateral_leader_margin)
+        obs += crosswalk_gaps(
+            f, self.peds, self.crossings, self.crosswalk_setback, self.junctions[f.index]
+        )
+        stop = _stop_point(
+            f,
+            t,
+            self.entries,
+            occupied,
+            self.conflicts,
+            self.signals,
+            alive,
+            ec.comfortable_decel,
+            tc.conflict_horizon_s,
+            tc.ego_due_distance_m,
+        )
+        if stop is not None:
+            obs.append((stop, 0.0))
+        end_gap = f.s_table[-1] - f.s - f.length / 2
+        if f is self.ego and end_gap < tc.lookahead_m:
+            obs.append((end_gap, 0.0))
+        v0 = self._desired_speed(f)
+        a = idm(f.v, v0, np.inf, 0.0, tc)
+        for gap, vl in obs:
+            a = min(a, idm(f.v, v0, gap, f.v - vl, tc))
+        return float(np.clip(a, -tc.idm_max_decel, tc.idm_accel))
+
+    def _desired_speed(self, f: Follower) -> float:
+        """The lowest of the limit (times the driver's factor) and the curve speed over the
+        next 3 s (at least 12 m) of the path."""
+        lo = int(np.searchsorted(f.s_table, f.s))
+        hi = int(np.searchsorted(f.s_table, f.s + max(f.v * 3.0, 12.0))) + 1
+        if hi <= lo:
+            return 1.0
+        limits = self.limits[f.index][lo:hi] * f.desired_factor
+        return float(np.min(np.minimum(limits, self.curve_v[f.index][lo:hi])))
+
+    def _advance(self, alive: list[Follower], accel: dict[int, float]) -> None:
+        """Integrate the vehicles; traffic leaves at its path's end, the ego stops there."""
+        dt, ego = self.dt, self.ego
         for f in alive:
             f.a = accel[f.index]
             f.v = max(0.0, f.v + f.a * dt)
@@ -235,8 +289,6 @@ def simulate_log(
             if f is not ego and f.s > f.s_table[-1] - 1.0:
                 f.alive = False
         ego.s = min(ego.s, float(ego.s_table[-1]))
-        _step_pedestrians(peds, ego, t, dt)
-    return SimResult(net, plan, keyframes, scenery)
 
 
 def _align_ego_signal(

@@ -20,6 +20,7 @@ import numpy as np
 from pyquaternion import Quaternion
 
 from artemis.world.navsim.logs import CAMERA_NAMES
+from artemis.world.navsim.pcd import write_pcd
 from artemis.world.synthetic import geometry as geo
 from artemis.world.synthetic.commands import noisy_commands, one_hot, route_command
 from artemis.world.synthetic.config import WorldConfig
@@ -69,11 +70,101 @@ class LogIdentity:
         return f"2021.{month:02d}.{day:02d}.{hour:02d}.{minute:02d}.{sec:02d}_veh-{(h >> 40) % 60:02d}_{self.index:05d}_{h % 100000:05d}"
 
 
+@dataclass(frozen=True)
+class _LogContext:
+    """What every frame of one log shares: its names, tokens, route and LiDAR mount."""
+
+    ident: LogIdentity
+    log_name: str
+    log_token: str
+    scene_token: str
+    tokens: list[str]
+    route: list[str]
+    lidar_t: np.ndarray
+
+    @classmethod
+    def of(cls, sim: SimResult, ident: LogIdentity, config: WorldConfig) -> _LogContext:
+        split, seed, index = ident.split, ident.seed, ident.index
+        return cls(
+            ident=ident,
+            log_name=ident.log_name,
+            log_token=token("logtoken", split, seed, index),
+            scene_token=token("scene", split, seed, index),
+            tokens=[token("frame", split, seed, index, k) for k in range(len(sim.keyframes))],
+            route=[str(g) for g in dict.fromkeys(sim.plan.route)],
+            lidar_t=np.asarray(config.sensors.lidar_translation, float),
+        )
+
+
+class _SensorWriter:
+    """Renders one log's camera JPEGs and casts its LiDAR PCDs under ``blob_root``; with
+    ``sensors=False`` it writes no file but lists the same paths and calibration."""
+
+    def __init__(
+        self,
+        sim: SimResult,
+        config: WorldConfig,
+        blob_root: Path,
+        sensors: bool,
+        rng: np.random.Generator,
+    ) -> None:
+        self.sim, self.sc, self.blob_root, self.sensors = sim, config.sensors, blob_root, sensors
+        self.rig = camera_rig(self.sc)
+        self.look = random_look(rng)
+        self.painter = WorldPainter(sim.net, self.sc, self.look)
+        self.ground = (self.painter.road_union, self.painter.walk_union, self.painter.mark_union)
+        self.scenery_faces = []
+        for o in sim.scenery:
+            self.scenery_faces += object_faces(
+                "building",
+                np.array([o.x, o.y, o.height / 2, o.length, o.width, o.height, o.yaw]),
+                o.color,
+            )
+
+    def make_dirs(self, log_name: str) -> None:
+        for name in (*self.sc.rendered_cameras, "MergedPointCloud") if self.sensors else ():
+            (self.blob_root / log_name / name).mkdir(parents=True, exist_ok=True)
+
+    def cameras(self, kf: Any, names: _LogContext, tok: str) -> dict[str, Any]:
+        """Every camera's log entry; the rendered ones' images are written."""
+        sc = self.sc
+        if self.sensors:
+            ex, ey = kf.ego_pose[:2]
+            faces = list(self.scenery_faces)
+            for a in kf.agents:
+                if np.hypot(a.box[0] - ex, a.box[1] - ey) < sc.render_range_m:
+                    faces += object_faces(a.name, np.array(a.box), a.color)
+            ground_polys = self.painter.ground(np.array([ex, ey]))
+        cams: dict[str, Any] = {}
+        for cam_name in CAMERA_NAMES:
+            cam = self.rig[cam_name]
+            rel = f"{names.log_name}/{cam_name}/{tok}.jpg"
+            rendered = cam_name in sc.rendered_cameras
+            if self.sensors and rendered:
+                img = render_camera(cam, ground_polys, faces, kf.ego_pose, sc, self.look)
+                (self.blob_root / rel).write_bytes(encode_jpeg(img, sc.jpeg_quality))
+            cams[cam_name] = {
+                # sensors=False (logs for scoring only) keeps the paths files would have.
+                "data_path": rel if rendered else None,
+                "sensor2lidar_rotation": cam.rotation.copy(),
+                "sensor2lidar_translation": cam.translation - names.lidar_t,
+                "cam_intrinsic": cam.intrinsic.copy(),
+                "distortion": np.zeros(5),
+            }
+        return cams
+
+    def lidar(self, kf: Any, rel: str, rng: np.random.Generator) -> None:
+        if self.sensors:
+            local_boxes, materials = _local_boxes(kf, self.sim, kf.ego_pose)
+            points = cast(local_boxes, materials, kf.ego_pose, self.ground, self.sc, rng)
+            write_pcd(self.blob_root / rel, points)
+
+
 def write_log(
     sim: SimResult,
     ident: LogIdentity,
     data_root: Path,
-    cfg: WorldConfig,
+    config: WorldConfig,
     rng: np.random.Generator,
     sensors: bool = True,
 ) -> dict[str, Any]:
@@ -82,129 +173,88 @@ def write_log(
     ``sensors=False`` writes the pickle only (same content, sensor paths included, no files):
     enough for scoring and for quick checks of the driving, about 10x faster.
     """
-    sc = cfg.sensors
-    log_name = ident.log_name
-    blob_dir = data_root / "sensor_blobs" / ident.split / log_name
+    names = _LogContext.of(sim, ident, config)
     log_dir = data_root / "navsim_logs" / ident.split
     log_dir.mkdir(parents=True, exist_ok=True)
-    for name in (*sc.rendered_cameras, "MergedPointCloud") if sensors else ():
-        (blob_dir / name).mkdir(parents=True, exist_ok=True)
-    rig = camera_rig(sc)
-    look = random_look(rng)
-    painter = WorldPainter(sim.net, sc, look)
-    ground = (painter.road_union, painter.walk_union, painter.mark_union)
-    lidar_t = np.asarray(sc.lidar_translation, float)
-    tokens = [
-        token("frame", ident.split, ident.seed, ident.index, k) for k in range(len(sim.keyframes))
-    ]
-    true_cmd = [route_command(sim.plan.path, kf.ego_pose, cfg.command) for kf in sim.keyframes]
-    commands, mask = noisy_commands(true_cmd, cfg.command, rng)
-    route = [str(g) for g in dict.fromkeys(sim.plan.route)]
-    scene_token = token("scene", ident.split, ident.seed, ident.index)
-    log_token = token("logtoken", ident.split, ident.seed, ident.index)
-    scenery_faces = []
-    for o in sim.scenery:
-        scenery_faces += object_faces(
-            "building",
-            np.array([o.x, o.y, o.height / 2, o.length, o.width, o.height, o.yaw]),
-            o.color,
-        )
-    from artemis.world.navsim.pcd import write_pcd
-
+    writer = _SensorWriter(sim, config, data_root / "sensor_blobs" / ident.split, sensors, rng)
+    writer.make_dirs(names.log_name)
+    true_cmd = [route_command(sim.plan.path, kf.ego_pose, config.command) for kf in sim.keyframes]
+    commands, mask = noisy_commands(true_cmd, config.command, rng)
     frames = []
     for k, kf in enumerate(sim.keyframes):
-        tok = tokens[k]
-        ex, ey, eh = kf.ego_pose
-        ego_R = Quaternion(_quat(eh)).rotation_matrix
-        ego_t = np.array([ex, ey, 0.0])
-        near = [a for a in kf.agents if np.hypot(a.box[0] - ex, a.box[1] - ey) < sc.render_range_m]
-        faces = list(scenery_faces)
-        for a in near:
-            faces += object_faces(a.name, np.array(a.box), a.color)
-        ground_polys = painter.ground(np.array([ex, ey])) if sensors else []
-        cams: dict[str, Any] = {}
-        for cam_name in CAMERA_NAMES:
-            cam = rig[cam_name]
-            rel = f"{log_name}/{cam_name}/{tok}.jpg"
-            rendered = cam_name in sc.rendered_cameras
-            if sensors and rendered:
-                img = render_camera(cam, ground_polys, faces, kf.ego_pose, sc, look)
-                (data_root / "sensor_blobs" / ident.split / rel).write_bytes(
-                    encode_jpeg(img, sc.jpeg_quality)
-                )
-            cams[cam_name] = {
-                # sensors=False (logs for scoring only) keeps the paths files would have.
-                "data_path": rel if rendered else None,
-                "sensor2lidar_rotation": cam.rotation.copy(),
-                "sensor2lidar_translation": cam.translation - lidar_t,
-                "cam_intrinsic": cam.intrinsic.copy(),
-                "distortion": np.zeros(5),
-            }
-        lidar_rel = f"{log_name}/MergedPointCloud/{tok}.pcd"
-        if sensors:
-            local_boxes, materials = _local_boxes(kf, sim, (ex, ey, eh))
-            points = cast(local_boxes, materials, kf.ego_pose, ground, sc, rng)
-            write_pcd(data_root / "sensor_blobs" / ident.split / lidar_rel, points)
-        anns = _anns(kf, (ex, ey, eh), ident)
-        v, a = kf.speed, kf.accel
-        frames.append(
-            {
-                "token": tok,
-                "frame_idx": k,
-                "timestamp": int(
-                    BASE_TIME_US + int(token("t", log_name), 16) % 10**12 + round(kf.t * 1e6)
-                ),
-                "log_name": log_name,
-                "log_token": log_token,
-                "scene_name": f"log-{ident.index:04d}-scene-0000",
-                "scene_token": scene_token,
-                "map_location": ident.location,
-                "vehicle_name": log_name.split("_")[1],
-                "roadblock_ids": list(route),
-                "traffic_lights": [(int(c), bool(r)) for c, r in kf.lights],
-                "driving_command": one_hot(commands[k]),
-                "ego2global_translation": ego_t,
-                "ego2global_rotation": _quat(eh),
-                "ego_dynamic_state": [float(v), 0.0, float(a), float(kf.lateral_accel)],
-                "lidar2ego_translation": lidar_t.copy(),
-                "lidar2ego_rotation": np.array([1.0, 0.0, 0.0, 0.0]),
-                "lidar_path": lidar_rel,
-                "cams": cams,
-                "sample_prev": tokens[k - 1] if k > 0 else None,
-                "sample_next": tokens[k + 1] if k + 1 < len(tokens) else None,
-                "can_bus": np.array(
-                    [
-                        ex,
-                        ey,
-                        0.0,
-                        *_quat(eh),
-                        a,
-                        kf.lateral_accel,
-                        0.0,
-                        v,
-                        0.0,
-                        0.0,
-                        0.0,
-                        0.0,
-                        kf.yaw_rate,
-                        0.0,
-                        0.0,
-                    ]
-                ),
-                "anns": anns,
-                "ego2global": _se3(ego_R, ego_t),
-                "lidar2ego": _se3(np.eye(3), lidar_t),
-                "lidar2global": _se3(ego_R, ego_t) @ _se3(np.eye(3), lidar_t),
-            }
-        )
-    with open(log_dir / f"{log_name}.pkl", "wb") as fh:
+        tok = names.tokens[k]
+        cams = writer.cameras(kf, names, tok)
+        lidar_rel = f"{names.log_name}/MergedPointCloud/{tok}.pcd"
+        writer.lidar(kf, lidar_rel, rng)
+        frames.append(_frame(names, k, kf, commands[k], cams, lidar_rel))
+    with open(log_dir / f"{names.log_name}.pkl", "wb") as fh:
         pickle.dump(frames, fh, protocol=4)
     return {
-        "log_name": log_name,
-        "tokens": tokens,
+        "log_name": names.log_name,
+        "tokens": names.tokens,
         "true_commands": true_cmd,
         "commands": commands,
         "disagree": mask.tolist(),
+    }
+
+
+def _frame(
+    names: _LogContext, k: int, kf: Any, command: int, cams: dict[str, Any], lidar_rel: str
+) -> dict[str, Any]:
+    """One OpenScene frame dict, keys in the order of the reference pickles."""
+    ex, ey, eh = kf.ego_pose
+    ego_R = Quaternion(_quat(eh)).rotation_matrix
+    ego_t = np.array([ex, ey, 0.0])
+    lidar_t, tokens, ident = names.lidar_t, names.tokens, names.ident
+    anns = _anns(kf, (ex, ey, eh), ident)
+    v, a = kf.speed, kf.accel
+    return {
+        "token": tokens[k],
+        "frame_idx": k,
+        "timestamp": int(
+            BASE_TIME_US + int(token("t", names.log_name), 16) % 10**12 + round(kf.t * 1e6)
+        ),
+        "log_name": names.log_name,
+        "log_token": names.log_token,
+        "scene_name": f"log-{ident.index:04d}-scene-0000",
+        "scene_token": names.scene_token,
+        "map_location": ident.location,
+        "vehicle_name": names.log_name.split("_")[1],
+        "roadblock_ids": list(names.route),
+        "traffic_lights": [(int(c), bool(r)) for c, r in kf.lights],
+        "driving_command": one_hot(command),
+        "ego2global_translation": ego_t,
+        "ego2global_rotation": _quat(eh),
+        "ego_dynamic_state": [float(v), 0.0, float(a), float(kf.lateral_accel)],
+        "lidar2ego_translation": lidar_t.copy(),
+        "lidar2ego_rotation": np.array([1.0, 0.0, 0.0, 0.0]),
+        "lidar_path": lidar_rel,
+        "cams": cams,
+        "sample_prev": tokens[k - 1] if k > 0 else None,
+        "sample_next": tokens[k + 1] if k + 1 < len(tokens) else None,
+        "can_bus": np.array(
+            [
+                ex,
+                ey,
+                0.0,
+                *_quat(eh),
+                a,
+                kf.lateral_accel,
+                0.0,
+                v,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                kf.yaw_rate,
+                0.0,
+                0.0,
+            ]
+        ),
+        "anns": anns,
+        "ego2global": _se3(ego_R, ego_t),
+        "lidar2ego": _se3(np.eye(3), lidar_t),
+        "lidar2global": _se3(ego_R, ego_t) @ _se3(np.eye(3), lidar_t),
     }
 
 
