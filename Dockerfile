@@ -19,6 +19,7 @@ COPY model ./model
 COPY export ./export
 COPY service ./service
 COPY navsim_agent ./navsim_agent
+COPY sim ./sim
 RUN python -m venv /opt/venv \
  && /opt/venv/bin/pip install --quiet -c requirements/serve.lock ".[${SERVE_EXTRA}]" \
  && /opt/venv/bin/python -c "import importlib.util as u, sys; sys.exit(u.find_spec('torch') is not None)"
