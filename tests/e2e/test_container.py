@@ -1,26 +1,19 @@
 """Build the Docker image with docker or podman, run it, plan through it, health-check it, stop it.
 
-The engine is the first of docker and podman that can really run a container here (probed by
-running a trivial one on the image's base); where none can, the tests skip with each engine's
-reason, so they fail only on a defect of the image. Each run builds its own tag and removes
-its containers and image afterwards.
+The engine and the image come from tests/containers.py: the first engine that can really run a
+container here, else the tests skip with each engine's reason, so they fail only on a defect
+of the image; the image is built once per pytest process and removed with its containers.
 """
 
 from __future__ import annotations
 
 import json
 import re
-import shutil
-import socket
-import subprocess
 import sys
 import time
-import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 
@@ -29,6 +22,7 @@ from artemis_client import ArtemisClient, request_from_folder
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from containers import Engine, base_image, engine_or_skip, free_port, project_image, wait_ready
 from service_bundle import scene_files
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -40,96 +34,14 @@ HOST_ATOL = 1e-3  # the image's onnxruntime may be another build than the host's
 pytestmark = [pytest.mark.container, pytest.mark.exclusive]
 
 
-def _run(*args: str, timeout: float = 900) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(list(args), capture_output=True, text=True, timeout=timeout)
-
-
-def base_image() -> str:
-    """The runtime stage's base (the last ``FROM``), fully qualified."""
-    froms = re.findall(r"^FROM\s+(\S+)", (ROOT / "Dockerfile").read_text(), flags=re.M)
-    name = froms[-1]
-    first = name.split("/")[0]
-    if "/" not in name:
-        return f"docker.io/library/{name}"
-    return name if "." in first or ":" in first else f"docker.io/{name}"
-
-
-@dataclass
-class Engine:
-    exe: str
-    build_flags: list[str]
-    containers: list[str] = field(default_factory=list)
-
-    @property
-    def name(self) -> str:
-        return Path(self.exe).name
-
-    def __call__(self, *args: str, timeout: float = 900) -> subprocess.CompletedProcess[str]:
-        return _run(self.exe, *args, timeout=timeout)
-
-    def size(self, image: str) -> int:
-        return int(self("image", "inspect", "--format", "{{.Size}}", image).stdout.strip())
-
-
-ENGINES = {
-    "docker": [],
-    # --layers=false: no cached intermediate images left behind; --network host for pip.
-    "podman": ["--layers=false", "--network", "host", "--format", "docker", "--pull=never"],
-}
-
-
-def probe(exe: str, base: str) -> str | None:
-    """None if ``exe`` runs a container of ``base`` here, else why not."""
-    try:
-        info = _run(exe, "info", timeout=60)
-        if info.returncode != 0:
-            return f"`{Path(exe).name} info` failed: {(info.stderr or info.stdout).strip()[-300:]}"
-        ran = _run(exe, "run", "--rm", base, "true", timeout=600)
-    except subprocess.TimeoutExpired as exc:
-        return f"timed out: {exc}"
-    if ran.returncode != 0:
-        return f"cannot run {base}: {(ran.stderr or ran.stdout).strip()[-300:]}"
-    return None
-
-
 @pytest.fixture(scope="module")
 def engine() -> Iterator[Engine]:
-    base, reasons = base_image(), []
-    for name, flags in ENGINES.items():
-        exe = shutil.which(name)
-        if exe is None:
-            reasons.append(f"{name}: not installed")
-            continue
-        why = probe(exe, base)
-        if why is None:
-            found = Engine(exe, flags)
-            try:
-                yield found
-            finally:
-                for container in found.containers:
-                    found("rm", "-f", container, timeout=120)
-            return
-        reasons.append(f"{name}: {why}")
-    pytest.skip("no container engine can run a container here — " + "; ".join(reasons))
+    yield from engine_or_skip()
 
 
 @pytest.fixture(scope="module")
-def image(engine: Engine) -> Iterator[str]:
-    if not (ROOT / "bundles" / "artemis-demo" / "manifest.json").is_file():
-        pytest.fail("bundles/artemis-demo is missing: the image bakes the demo bundle in")
-    tag = f"localhost/artemis-planner:test-{uuid.uuid4().hex[:12]}"
-    try:
-        built = engine("build", *engine.build_flags, "-t", tag, str(ROOT), timeout=1500)
-        assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
-        yield tag
-    finally:
-        engine("rmi", "-f", tag, timeout=300)
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
+def image(engine: Engine, pytestconfig: pytest.Config) -> str:
+    return project_image(engine, pytestconfig)
 
 
 def test_image_size_is_within_budget(engine: Engine, image: str) -> None:
@@ -172,19 +84,6 @@ def test_image_installs_the_serve_lock(engine: Engine, image: str) -> None:
     assert not unlocked, f"installed in the image but not in requirements/serve.lock: {unlocked}"
     moved = {name: (v, locked[name]) for name, v in installed.items() if locked.get(name, v) != v}
     assert not moved, f"image versions differ from requirements/serve.lock: {moved}"
-
-
-def wait_ready(url: str, timeout_s: float) -> float:
-    """Seconds until ``/readyz`` answers 200."""
-    start = time.perf_counter()
-    while time.perf_counter() - start < timeout_s:
-        try:
-            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
-                return time.perf_counter() - start
-        except httpx.TransportError:
-            pass
-        time.sleep(0.02)
-    raise TimeoutError(f"{url} not ready after {timeout_s} s")
 
 
 def test_container_serves_like_the_host_and_stops_cleanly(
