@@ -1,7 +1,8 @@
 """Parity: the onnxruntime pipeline must plan what the PyTorch model plans.
 
 :func:`torch_reference` runs the model's own ``forward`` / ``propose`` on the same inputs, route
-masks and noise the runtime uses (:func:`artemis.service.runtime.sample_noise`), and
+masks and noise the runtime uses (:class:`artemis.core.plan.PlanOptions`, whose samples' noise
+both draw from :func:`artemis.core.plan.sample_noise`), and
 :func:`compare` reports the largest absolute difference per output plus whether the top-k
 indices agree exactly.
 
@@ -23,7 +24,8 @@ import torch
 from torch import nn
 
 from artemis.core.config import STATUS_DIM
-from artemis.service.runtime import PlannerRuntime, PlanResult, sample_noise
+from artemis.core.plan import PlanOptions
+from artemis.service.runtime import PlannerRuntime, PlanResult
 
 FP32_TOLERANCE_M = 1e-4  # waypoints, metres (issue 4)
 INPUT_JITTER = 1e-6  # relative move of the features for PyTorch's own sensitivity
@@ -159,14 +161,16 @@ def torch_reference(
     samples: int = 0,
     seed: int | None = None,
 ) -> dict[str, np.ndarray]:
-    """The PyTorch model's plan for the same request (eval mode, its configured dispatch)."""
+    """The PyTorch model's plan for the same request (eval mode, its configured dispatch),
+    with the :class:`~artemis.core.plan.PlanOptions` ``proposals``, ``samples`` and ``seed``."""
+    options = PlanOptions(proposals=proposals, samples=samples, seed=seed)
     model = model.eval()
     cam, lid, st = (torch.from_numpy(np.ascontiguousarray(a)) for a in (camera, lidar, status))
-    out = model.propose(cam, lid, st) if proposals else model(cam, lid, st)
+    out = model.propose(cam, lid, st) if options.proposals else model(cam, lid, st)
     result = {k: v.numpy() for k, v in out.items() if isinstance(v, torch.Tensor)}
-    if samples:
-        batch, steps = st.shape[0], model.planner.config.num_steps
-        noise = sample_noise(np.random.default_rng(seed), samples, steps, batch)
+    if options.samples:
+        samples, batch, steps = options.samples, st.shape[0], model.planner.config.num_steps
+        noise = options.noise(steps, batch)
         noise = noise.transpose(1, 2, 0, 3).reshape(samples * batch, steps, -1)
 
         def tile(x: torch.Tensor) -> torch.Tensor:
@@ -235,8 +239,8 @@ def check_parity(
     """Plan ``inputs`` with both and compare (proposals and samples included when asked), with
     PyTorch's own sensitivity measured on jittered inputs (see the module docstring)."""
     camera, lidar, status = inputs
-    result = runtime.plan(camera, lidar, status, proposals=proposals, samples=samples, seed=seed)
-    options = {"proposals": proposals, "samples": samples, "seed": seed}
+    options = PlanOptions(proposals=proposals, samples=samples, seed=seed).as_kwargs()
+    result = runtime.plan(camera, lidar, status, **options)
     reference = torch_reference(model, camera, lidar, status, **options)
     moved = torch_reference(model, *jittered(inputs), **options)
     report = compare(result, reference, tolerance)

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from artemis.core.plan import PlanOptions
+
 
 @dataclass
 class Prepared:
@@ -23,6 +25,11 @@ class Prepared:
     ready_at: float
     timings_ms: dict[str, float] = field(default_factory=dict)
     perception: bool = False  # answer what the model saw; shares the runtime call either way
+
+    @property
+    def options(self) -> PlanOptions:
+        """What the runtime call is asked besides the features."""
+        return PlanOptions(proposals=self.proposals, samples=self.samples, seed=self.seed)
 
     @property
     def batch_key(self) -> tuple[bool, int] | None:
