@@ -2,24 +2,27 @@
 steps, refinement.
 
 This is the reference inference pipeline the service runs and the export parity tests check
-against the PyTorch model. It imports numpy, onnxruntime and :mod:`artemis.core` only.
+against the PyTorch model. It imports numpy, onnxruntime, :mod:`artemis.core` and the service
+modules it builds on; the sessions it runs (providers, fallbacks, thread tuning) are
+:mod:`artemis.service.sessions`'.
 
 One :meth:`PlannerRuntime.plan` call stacks every decoder run it needs along the batch axis,
 run-major (row ``r * B + b`` is run ``r`` of sample ``b``): run 0 is the routed plan (the
 bundle's routing mode: learned, forced or by command), runs ``1..E`` force each private expert
 when ``proposals`` is asked, and the last ``samples`` runs are routed like run 0 but draw the
 waypoint from the Gaussian head with noise from ``np.random.default_rng(seed)`` (see
-:func:`sample_noise`). Each step runs the step encoder and router once on every row, routes
-in numpy (:mod:`artemis.service.moe`), runs each expert once on the block of rows that needs
-it (batch reallocation: a routed row needs its top-k experts, a forced row one, and the shared
-experts every row), then the head once; the experts attend to BEV keys and values computed
-once per plan. The refinement is a single call over all runs: proposals and samples are
-refined trajectories, exactly as the PyTorch model refines them.
+:func:`artemis.core.plan.sample_noise`). Each step runs the step encoder and router once on
+every row, routes in numpy (:mod:`artemis.service.moe`), runs each expert once on the block of
+rows that needs it (batch reallocation: a routed row needs its top-k experts, a forced row one,
+and the shared experts every row), then the head once; the experts attend to BEV keys and
+values computed once per plan. The refinement is a single call over all runs: proposals and
+samples are refined trajectories, exactly as the PyTorch model refines them.
 
 A ``transfuser`` bundle (the Transfuser-style baseline) plans with perception and its one
-``trajectory`` graph. It is deterministic and has one planning head, which it reports as
-its one always-chosen expert (router weight 1 at every step), σ as ones, its single proposal
-and every sample as that same trajectory: what the PyTorch baseline returns.
+``trajectory`` graph (:class:`TransfuserPlanner`). It is deterministic and has one planning
+head, which it reports as its one always-chosen expert (router weight 1 at every step), σ as
+ones, its single proposal and every sample as that same trajectory: what the PyTorch baseline
+returns.
 """
 
 from __future__ import annotations
@@ -35,36 +38,27 @@ import numpy as np
 import onnxruntime as ort
 
 from artemis.core.config import DRIVING_COMMANDS, STATUS_DIM, FeatureConfig
-from artemis.core.manifest import (
-    GRAPH_GROUPS,
-    BundleError,
-    ExecutionPlan,
-    GraphSpec,
-    Layout,
-    Manifest,
-    bundle_digest,
-    graph_group,
-    graph_io,
-    load_bundle_manifest,
-)
-from artemis.service.execution import (
-    Resolved,
-    int8_saturation_warning,
-    resolve_execution,
-    session_providers,
-)
+from artemis.core.manifest import BundleError, ExecutionPlan, GraphSpec, Layout, Manifest, graph_io
+from artemis.core.plan import POSE_DIM, PlanOptions
+from artemis.core.plan import sample_noise as sample_noise  # re-exported: its home before core
+from artemis.service.execution import Resolved, int8_saturation_warning, resolve_execution
+from artemis.service.loaded_bundle import LoadedBundle, load_bundle
 from artemis.service.moe import ExpertBlock, dispatch_experts, route
+from artemis.service.sessions import (
+    ExpertPools,
+    GraphSessions,
+    tune_expert_parallelism,
+    tune_threads,
+)
+from artemis.service.sessions import (  # re-exported: its home before sessions.py
+    session_options as session_options,
+)
 
-POSE_DIM = 3  # x, y, heading
 NUM_COMMANDS = len(DRIVING_COMMANDS)
 PERCEIVED: tuple[str, ...] = ("bev_semantic", "agent_states", "agent_logits")
 ROUTING_MODES: tuple[str, ...] = ("learned", "forced", "command")  # model/config.py RoutingMode
-# The plan stages (``PlanResult.timings_ms``) each graph group runs in.
-GROUP_STAGES: dict[str, tuple[str, ...]] = {
-    "perception": ("perception", "bev_kv"),
-    "decoder": ("decoder",),
-    "refinement": ("refinement",),
-}
+# The per-step decoder outputs, stacked on axis 1 by :meth:`PlannerRuntime.decode`.
+DECODED: tuple[str, ...] = ("mu", "sigma", "waypoint", "router_weights", "topk_indices")
 
 
 @dataclass
@@ -87,11 +81,6 @@ class PlanResult:
     expert_rows: dict[str, int] = field(default_factory=dict)
 
 
-def sample_noise(rng: np.random.Generator, samples: int, num_steps: int, batch: int) -> np.ndarray:
-    """Standard normal noise [num_steps, samples, batch, 3] (float32) for the sampled runs."""
-    return rng.standard_normal((num_steps, samples, batch, POSE_DIM)).astype(np.float32)
-
-
 def command_indices(status: np.ndarray) -> np.ndarray:
     """Driving-command index per sample from the status one-hot (first 4 entries)."""
     return np.argmax(status[:, :NUM_COMMANDS], axis=-1).astype(np.int64)
@@ -99,51 +88,6 @@ def command_indices(status: np.ndarray) -> np.ndarray:
 
 def one_hot(indices: np.ndarray, depth: int) -> np.ndarray:
     return (np.asarray(indices)[:, None] == np.arange(depth)[None, :]).astype(np.float32)
-
-
-def session_options(
-    intra_op_threads: int | None, inter_op_threads: int, spinning: bool = False
-) -> ort.SessionOptions:
-    """Sequential execution; ``intra_op_threads=None`` keeps onnxruntime's default (0 = auto).
-
-    ``spinning=False`` (default) lets idle pool threads sleep instead of busy-waiting between
-    ops: on a shared or oversubscribed machine spinning threads steal the cores that the other
-    requests and processes need (reference: onnxruntime's thread-management notes).
-    """
-    options = ort.SessionOptions()
-    if intra_op_threads is not None:
-        if intra_op_threads < 1:
-            raise ValueError(f"intra_op_threads must be >= 1 or None, got {intra_op_threads}")
-        options.intra_op_num_threads = intra_op_threads
-    if inter_op_threads < 1:
-        raise ValueError(f"inter_op_threads must be >= 1, got {inter_op_threads}")
-    options.inter_op_num_threads = inter_op_threads
-    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
-    options.add_session_config_entry("session.inter_op.allow_spinning", "1" if spinning else "0")
-    return options
-
-
-def _check_session(
-    name: str, session: ort.InferenceSession, spec: GraphSpec, layout: Layout
-) -> None:
-    """The graph file, the manifest and this runtime must agree on every input/output name."""
-    expected_in, expected_out = graph_io(name, layout)
-    actual_in = tuple(i.name for i in session.get_inputs())
-    actual_out = tuple(o.name for o in session.get_outputs())
-    declared_in = tuple(s.name for s in spec.inputs)
-    declared_out = tuple(s.name for s in spec.outputs)
-    if actual_in != declared_in or actual_out != declared_out:
-        raise BundleError(
-            f"{spec.file}: graph I/O {actual_in} -> {actual_out} differs from the manifest's "
-            f"{declared_in} -> {declared_out}"
-        )
-    if set(actual_in) != set(expected_in) or set(actual_out) != set(expected_out):
-        raise BundleError(
-            f"{spec.file}: graph I/O {actual_in} -> {actual_out} is not the {name} graph this "
-            f"runtime drives ({expected_in} -> {expected_out})"
-        )
 
 
 def _static_dim(spec: GraphSpec, tensor: str, axis: int) -> int:
@@ -188,19 +132,114 @@ def _normalize_topk(manifest: Manifest) -> bool:
     return value
 
 
+class ExpertKeyValues:
+    """Every expert's BEV keys and values for the blocks of rows it runs on.
+
+    Per expert: its keys/values per sample, and (built on first use) per row. At batch 1
+    every row is sample 0, so a block of n rows takes the first n of the per-row arrays (a
+    contiguous view: no copy per call); at larger batches a block gathers its rows.
+    """
+
+    def __init__(self, bev_kv: tuple[np.ndarray, np.ndarray], rows: int, batch: int) -> None:
+        keys, values = bev_kv
+        self.rows, self.batch = rows, batch
+        self.sample = np.arange(rows) % batch
+        self.per_sample = [
+            (np.ascontiguousarray(keys[:, x]), np.ascontiguousarray(values[:, x]))
+            for x in range(keys.shape[1])
+        ]
+        self.per_row: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def __len__(self) -> int:
+        return len(self.per_sample)
+
+    def _row_key_values(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        if index not in self.per_row:
+            k, v = self.per_sample[index]
+            same = self.rows == self.batch
+            self.per_row[index] = (k, v) if same else (k[self.sample], v[self.sample])
+        return self.per_row[index]
+
+    def feeds(self, index: int, context: np.ndarray, picked: np.ndarray) -> dict[str, np.ndarray]:
+        """Expert ``index``'s inputs on the rows ``picked`` (ascending, unique)."""
+        n = picked.shape[0]
+        if n == self.rows or self.batch == 1:  # the first n per-row keys/values: no gather
+            k, v = self._row_key_values(index)
+            feed_context = context if n == self.rows else context[picked]
+            return {"context": feed_context, "bev_keys": k[:n], "bev_values": v[:n]}
+        k, v = self.per_sample[index]
+        samples = self.sample[picked]
+        return {"context": context[picked], "bev_keys": k[samples], "bev_values": v[samples]}
+
+
+def perceive(
+    graphs: GraphSessions, layout: Layout, camera: np.ndarray, lidar: np.ndarray, status: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The perception graph's outputs by name."""
+    outputs = graphs["perception"].run(None, {"camera": camera, "lidar": lidar, "status": status})
+    return dict(zip(graph_io("perception", layout)[1], outputs, strict=True))
+
+
+class TransfuserPlanner:
+    """A ``transfuser`` bundle's plan: perception, then all poses at once from its one
+    ``trajectory`` graph (see the module docstring)."""
+
+    def __init__(self, graphs: GraphSessions, manifest: Manifest) -> None:
+        self.graphs = graphs
+        self.layout = manifest.layout
+        self.expert = manifest.experts.names[0]
+
+    def plan(
+        self,
+        camera: np.ndarray,
+        lidar: np.ndarray,
+        status: np.ndarray,
+        options: PlanOptions,
+        start: float,
+    ) -> PlanResult:
+        """``start``: when the plan call began (``time.perf_counter``), for the total."""
+        t0 = time.perf_counter()
+        perception = perceive(self.graphs, self.layout, camera, lidar, status)
+        t1 = time.perf_counter()
+        feeds = {"bev_tokens": perception["bev_tokens"], "ego_query": perception["ego_query"]}
+        trajectory = self.graphs["trajectory"].run(None, feeds)[0]
+        t2 = time.perf_counter()
+        batch, steps = trajectory.shape[:2]
+        samples = options.samples
+        return PlanResult(
+            trajectory=trajectory,
+            initial_trajectory=trajectory,
+            sigma=np.ones_like(trajectory),
+            router_weights=np.ones((batch, steps, 1), dtype=np.float32),
+            topk_indices=np.zeros((batch, steps, 1), dtype=np.int64),
+            proposals=trajectory[:, None] if options.proposals else None,
+            samples=np.repeat(trajectory[:, None], samples, axis=1) if samples else None,
+            perception={k: perception[k] for k in PERCEIVED},
+            timings_ms={
+                "perception": (t1 - t0) * 1e3,
+                "decoder": (t2 - t1) * 1e3,
+                "total": (t2 - start) * 1e3,
+            },
+            expert_rows={self.expert: batch},
+        )
+
+
 class PlannerRuntime:
     """Loads a bundle into onnxruntime and plans: see the module docstring.
 
-    ``provider`` / ``precision`` ("auto": the manifest's execution plan where this machine
-    can run it) choose the execution provider per graph group (:mod:`.execution`);
-    ``spinning`` is onnxruntime's thread spin-waiting (off suits a shared machine);
-    ``plan`` replaces the manifest's execution plan (benchmarks, accuracy checks);
+    ``bundle_dir`` is a :class:`~artemis.service.loaded_bundle.LoadedBundle` (parsed and
+    verified once, at start-up) or a bundle directory, which is loaded here (``verify``: check
+    every graph's checksum). ``provider`` / ``precision`` ("auto": the manifest's execution
+    plan where this machine can run it) choose the execution provider per graph group
+    (:mod:`.execution`); ``spinning`` is onnxruntime's thread spin-waiting (off suits a shared
+    machine); ``plan`` replaces the manifest's execution plan (benchmarks, accuracy checks);
     ``expert_parallelism`` > 1 runs the experts of a step concurrently on that many threads.
+    The sessions and their tuning are :mod:`.sessions`'.
     """
 
     def __init__(
         self,
-        bundle_dir: str | Path,
+        bundle_dir: LoadedBundle | str | Path,
         intra_op_threads: int | None = None,
         inter_op_threads: int = 1,
         *,
@@ -211,9 +250,10 @@ class PlannerRuntime:
         plan: ExecutionPlan | None = None,
         expert_parallelism: int = 1,
     ) -> None:
-        self.bundle_dir = Path(bundle_dir)
-        self.manifest: Manifest = load_bundle_manifest(self.bundle_dir, verify=verify)
-        self.digest = bundle_digest(self.bundle_dir)
+        self.bundle = load_bundle(bundle_dir, verify=verify)
+        self.bundle_dir = self.bundle.path
+        self.manifest: Manifest = self.bundle.manifest
+        self.digest = self.bundle.digest
         self.layout: Layout = self.manifest.layout
         self.feature_config = FeatureConfig.from_dict(self.manifest.preprocessing)
         self.execution: dict[str, Resolved] = resolve_execution(
@@ -221,10 +261,7 @@ class PlannerRuntime:
         )
         self.inter_op_threads = inter_op_threads
         self.spinning = spinning
-        # Keyed by "wide": plans with proposals or samples (True) or routed plans (False).
-        self._expert_pools: dict[bool, ThreadPoolExecutor] = {}
-        self._expert_parallelism: dict[bool, int] = {}
-        self.set_expert_parallelism(expert_parallelism)
+        self.expert_pools = ExpertPools(expert_parallelism)
         experts = self.manifest.experts
         self.num_experts = experts.num_private
         self.top_k = experts.top_k
@@ -240,58 +277,45 @@ class PlannerRuntime:
         self.lidar_shape = tuple(_static_dim(perception, "lidar", a) for a in (1, 2, 3))
         warning = int8_saturation_warning(self.manifest.precision)
         self.warnings: list[str] = [warning] if warning else []
-        self.load_sessions(intra_op_threads)
+        self.graphs = GraphSessions(
+            self.bundle_dir, self.manifest, self.execution, inter_op_threads, spinning
+        )
+        self.graphs.load(intra_op_threads)
+        self.transfuser = (
+            TransfuserPlanner(self.graphs, self.manifest) if self.layout == "transfuser" else None
+        )
 
+    # ------------------------------------------------------------------ sessions
     def load_sessions(self, intra_op_threads: int | Mapping[str, int | None] | None) -> None:
-        """(Re)create every graph's session: ``intra_op_threads`` threads each, or per graph
-        group (``{"perception": 2, "decoder": 1, "refinement": 1}``)."""
-        if intra_op_threads is None or isinstance(intra_op_threads, int):
-            intra_op_threads = dict.fromkeys(GRAPH_GROUPS, intra_op_threads)
-        missing = [g for g in GRAPH_GROUPS if g not in intra_op_threads]
-        if missing:
-            raise ValueError(f"intra_op_threads lacks the graph groups {missing}")
-        self.group_threads: dict[str, int | None] = {g: intra_op_threads[g] for g in GRAPH_GROUPS}
-        sessions: dict[str, ort.InferenceSession] = {}
-        self.graph_fallbacks: dict[str, str] = {}
-        for name, spec in self.manifest.graphs.items():
-            group = graph_group(name)
-            threads = self.group_threads[group]
-            options = session_options(threads, self.inter_op_threads, self.spinning)
-            path = str(self.bundle_dir / spec.file)
-            resolved = self.execution[group]
-            try:
-                session = ort.InferenceSession(
-                    path, options, providers=session_providers(resolved, threads)
-                )
-            except Exception as exc:
-                if resolved.provider == "cpu":
-                    raise BundleError(f"onnxruntime cannot load {spec.file}: {exc}") from exc
-                # OpenVINO cannot compile every graph (e.g. some int8 QDQ ones): that graph
-                # runs on the CPU provider, and the reason is reported, never silent.
-                first_line = str(exc).strip().splitlines()[-1][:300]
-                self.graph_fallbacks[name] = f"OpenVINO could not compile it: {first_line}"
-                try:
-                    session = ort.InferenceSession(
-                        path, options, providers=session_providers(Resolved("cpu", "fp32"), threads)
-                    )
-                except Exception as cpu_exc:
-                    raise BundleError(f"onnxruntime cannot load {spec.file}: {cpu_exc}") from exc
-            _check_session(name, session, spec, self.layout)
-            sessions[name] = session
-        self.sessions = sessions
-        names = self.manifest.experts
-        # private experts in router order, then the shared ones: the BEV keys' expert axis
-        self.expert_sessions = [sessions[n] for n in names.all_names if n in sessions]
+        """(Re)create every graph's session (:meth:`.sessions.GraphSessions.load`)."""
+        self.graphs.load(intra_op_threads)
+
+    @property
+    def sessions(self) -> dict[str, ort.InferenceSession]:
+        return self.graphs.sessions
+
+    @property
+    def expert_sessions(self) -> list[ort.InferenceSession]:
+        """Private experts in router order, then the shared ones: the BEV keys' expert axis."""
+        return self.graphs.expert_sessions
+
+    @property
+    def graph_fallbacks(self) -> dict[str, str]:
+        """Graph → why it runs on the CPU provider instead of its group's."""
+        return self.graphs.fallbacks
+
+    @property
+    def group_threads(self) -> dict[str, int | None]:
+        return self.graphs.group_threads
 
     @property
     def intra_op_threads(self) -> int | None:
         """The most threads any graph group uses."""
-        counts = [t for t in self.group_threads.values() if t is not None]
-        return max(counts) if counts else None
+        return self.graphs.intra_op_threads
 
     def providers_in_use(self) -> dict[str, list[str]]:
         """Graph → the providers onnxruntime actually assigned to its session."""
-        return {name: list(session.get_providers()) for name, session in self.sessions.items()}
+        return self.graphs.providers_in_use()
 
     def serving_info(self) -> dict[str, Any]:
         """What really runs: provider and precision per graph group (with the reason of any
@@ -311,26 +335,9 @@ class PlannerRuntime:
     def tune_threads(
         self, candidates: Sequence[int], plans: int = 3
     ) -> dict[str, dict[int, float]]:
-        """Per graph group, the candidate intra-op thread count whose stage of a plan is
-        fastest (best of ``plans`` timings of the warm-up plan), kept loaded. The groups run
-        one after another, so each can take its own count: convolutions gain from threads
-        where the small decoder graphs lose to the hand-offs. Returns group → candidate →
-        best stage time in ms."""
-        timings: dict[str, dict[int, float]] = {group: {} for group in GRAPH_GROUPS}
-        for threads in dict.fromkeys(candidates):
-            self.load_sessions(threads)
-            self.warmup()
-            best = dict.fromkeys(GRAPH_GROUPS, float("inf"))
-            for _ in range(plans):
-                result = self.warmup(proposals=False)
-                for group, names in GROUP_STAGES.items():
-                    stage = sum(result.timings_ms.get(n, 0.0) for n in names)
-                    best[group] = min(best[group], stage)
-            for group in GRAPH_GROUPS:
-                timings[group][threads] = best[group]
-        self.load_sessions({g: min(t, key=t.get) for g, t in timings.items()})
-        self.warmup()
-        return timings
+        """Per graph group, keep the fastest candidate thread count
+        (:func:`.sessions.tune_threads`); returns group → candidate → best stage time in ms."""
+        return tune_threads(self.graphs, self.warmup, candidates, plans)
 
     @property
     def blocks_per_step(self) -> int:
@@ -341,21 +348,11 @@ class PlannerRuntime:
         """Run up to ``parallelism`` expert blocks of a step at once (1: one after another):
         in routed plans (``wide=False``), in plans with proposals or samples (``wide=True``,
         whose steps have a block per private expert), or in both (``None``)."""
-        if parallelism < 1:
-            raise ValueError(f"expert_parallelism must be >= 1, got {parallelism}")
-        for is_wide in (False, True) if wide is None else (wide,):
-            pool = self._expert_pools.pop(is_wide, None)
-            if pool is not None:
-                pool.shutdown(wait=True)
-            if parallelism > 1:
-                self._expert_pools[is_wide] = ThreadPoolExecutor(
-                    parallelism, thread_name_prefix="artemis-expert"
-                )
-            self._expert_parallelism[is_wide] = parallelism
+        self.expert_pools.set(parallelism, wide)
 
     def expert_parallelism_of(self, wide: bool) -> int:
         """The expert parallelism of routed plans, or (``wide``) of plans with proposals."""
-        return self._expert_parallelism[wide]
+        return self.expert_pools.parallelism(wide)
 
     @property
     def expert_parallelism(self) -> int:
@@ -367,29 +364,15 @@ class PlannerRuntime:
 
     def expert_pool(self, wide: bool) -> ThreadPoolExecutor | None:
         """The pool running a step's expert blocks at once (None: one after another)."""
-        return self._expert_pools.get(wide)
+        return self.expert_pools.pool(wide)
 
     def tune_expert_parallelism(
         self, candidates: Sequence[int], plans: int = 5, wide: bool = False
     ) -> dict[int, float]:
-        """Keep the candidate expert parallelism whose decoder stage is fastest (median of
-        ``plans``, the candidates taking turns so that a drift of the machine hits them
-        alike), timed on routed plans or, ``wide``, on plans with proposals; returns
-        candidate → median decoder time in ms. On a quiet multi-core machine the blocks of a
-        step gain from running at once (each graph is too small to use a second core by
-        itself); on a busy one they may not, and a routed step has fewer blocks to share
-        out than one with proposals."""
-        samples: dict[int, list[float]] = {p: [] for p in dict.fromkeys(candidates)}
-        for parallelism in samples:
-            self.set_expert_parallelism(parallelism, wide)
-            self.warmup(proposals=wide)
-        for _ in range(plans):
-            for parallelism, times in samples.items():
-                self.set_expert_parallelism(parallelism, wide)
-                times.append(self.warmup(proposals=wide).timings_ms["decoder"])
-        timings = {p: float(np.median(times)) for p, times in samples.items()}
-        self.set_expert_parallelism(min(timings, key=timings.get), wide)
-        return timings
+        """Keep the fastest candidate expert parallelism for routed plans or (``wide``) plans
+        with proposals (:func:`.sessions.tune_expert_parallelism`); returns candidate →
+        median decoder time in ms."""
+        return tune_expert_parallelism(self.expert_pools, self.warmup, candidates, plans, wide)
 
     # ------------------------------------------------------------------ inputs
     def _validated(self, camera: Any, lidar: Any, status: Any) -> tuple[np.ndarray, ...]:
@@ -438,17 +421,14 @@ class PlannerRuntime:
 
     # ------------------------------------------------------------------ stages
     def perceive(self, camera: np.ndarray, lidar: np.ndarray, status: np.ndarray) -> dict:
-        outputs = self.sessions["perception"].run(
-            None, {"camera": camera, "lidar": lidar, "status": status}
-        )
-        return dict(zip(graph_io("perception", self.layout)[1], outputs, strict=True))
+        return perceive(self.graphs, self.layout, camera, lidar, status)
 
     def bev_key_values(self, bev_tokens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every expert layer's cross-attention keys and values, [B, X, layers, N, D] each
         ([B, X, layers, H, N, D/H] in bundles exported before the heads were merged: the
         expert graphs of a bundle take what its ``bev_kv`` gives); the expert axis is the
         manifest's ``experts.all_names`` order."""
-        keys, values = self.sessions["bev_kv"].run(None, {"bev_tokens": bev_tokens})
+        keys, values = self.graphs["bev_kv"].run(None, {"bev_tokens": bev_tokens})
         return keys, values
 
     def decode(
@@ -467,79 +447,69 @@ class PlannerRuntime:
         rows = route_mask.shape[0]
         batch = perception["bev_tokens"].shape[0]
         repeats = rows // batch
-        sample = np.arange(rows) % batch
         ego = np.tile(perception["ego_query"], (repeats, 1))
         queries = np.tile(perception["plan_queries"], (repeats, 1, 1))
-        keys, values = bev_kv
-        # Per expert: its keys/values per sample, and (built on first use) per row. At batch 1
-        # every row is sample 0, so a block of n rows takes the first n of the per-row arrays
-        # (a contiguous view: no copy per call); at larger batches a block gathers its rows.
-        per_sample = [
-            (np.ascontiguousarray(keys[:, x]), np.ascontiguousarray(values[:, x]))
-            for x in range(keys.shape[1])
-        ]
-        per_row: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-        def row_key_values(index: int) -> tuple[np.ndarray, np.ndarray]:
-            if index not in per_row:
-                k, v = per_sample[index]
-                per_row[index] = (k, v) if rows == batch else (k[sample], v[sample])
-            return per_row[index]
-
-        expert_rows = np.zeros(keys.shape[1], dtype=np.int64)
-        names = ("mu", "sigma", "waypoint", "router_weights", "topk_indices")
-        collected: dict[str, list[np.ndarray]] = {k: [] for k in names}
-        encoder, head = self.sessions["step_encoder"], self.sessions["step_head"]
+        key_values = ExpertKeyValues(bev_kv, rows, batch)
+        expert_rows = np.zeros(len(key_values), dtype=np.int64)
+        shared_blocks = self._shared_blocks(rows)
         pool = self.expert_pool(wide=rows > batch)
-        every_row = np.arange(rows)
-        shared_blocks = [
-            ExpertBlock(x, every_row, np.ones(rows, dtype=np.float32))
-            for x in range(self.num_experts, len(self.expert_sessions))
-        ]
+        collected: dict[str, list[np.ndarray]] = {k: [] for k in DECODED}
         query = ego
         for step in range(self.num_steps):
-            context, logits = encoder.run(
-                None,
-                {
-                    "filled_queries": np.ascontiguousarray(queries[:, : step + 1]),
-                    "ego_query": ego,
-                    "step": np.array(step, dtype=np.int64),
-                },
-            )
-            routing = route(logits, route_mask, self.top_k, self.normalize_topk)
+            context, routing = self._encode_and_route(step, queries, ego, route_mask)
 
             def run_expert(index: int, picked: np.ndarray, context=context) -> np.ndarray:
                 """Expert ``index`` on the rows ``picked`` (ascending, unique)."""
-                session = self.expert_sessions[index]
-                n = picked.shape[0]
-                if n == rows or batch == 1:  # the first n per-row keys/values: no gather
-                    k, v = row_key_values(index)
-                    feed_context = context if n == rows else context[picked]
-                    feed_keys, feed_values = k[:n], v[:n]
-                else:
-                    k, v = per_sample[index]
-                    feed_context, feed_keys, feed_values = (
-                        context[picked],
-                        k[sample[picked]],
-                        v[sample[picked]],
-                    )
-                expert_rows[index] += n
-                feeds = {"context": feed_context, "bev_keys": feed_keys, "bev_values": feed_values}
-                return session.run(None, feeds)[0]
+                expert_rows[index] += picked.shape[0]
+                feeds = key_values.feeds(index, context, picked)
+                return self.expert_sessions[index].run(None, feeds)[0]
 
             moe, _ = dispatch_experts(run_expert, routing, shared_blocks, pool)
             query = context[:, -1] + moe
-            mu, sigma, waypoint, stored = head.run(None, {"query": query, "noise": noise[step]})
-            if step + 1 < self.num_steps:
-                queries[:, step + 1] = stored
+            mu, sigma, waypoint = self._head(step, query, noise[step], queries)
             for key, value in zip(
-                names, (mu, sigma, waypoint, routing.weights, routing.topk_indices), strict=True
+                DECODED, (mu, sigma, waypoint, routing.weights, routing.topk_indices), strict=True
             ):
                 collected[key].append(value)
         decoded = {k: np.stack(v, axis=1) for k, v in collected.items()}
         decoded["planning_query"] = query
         decoded["expert_rows"] = expert_rows
         return decoded
+
+    def _shared_blocks(self, rows: int) -> list[ExpertBlock]:
+        """The shared experts' blocks: every row, gate 1."""
+        every_row = np.arange(rows)
+        return [
+            ExpertBlock(x, every_row, np.ones(rows, dtype=np.float32))
+            for x in range(self.num_experts, len(self.expert_sessions))
+        ]
+
+    def _encode_and_route(
+        self, step: int, queries: np.ndarray, ego: np.ndarray, route_mask: np.ndarray
+    ) -> tuple[np.ndarray, Any]:
+        """The step encoder over the queries filled so far, then the top-k routing in numpy:
+        the context [R·B, step + 1, D] and the :func:`.moe.route` result."""
+        context, logits = self.graphs["step_encoder"].run(
+            None,
+            {
+                "filled_queries": np.ascontiguousarray(queries[:, : step + 1]),
+                "ego_query": ego,
+                "step": np.array(step, dtype=np.int64),
+            },
+        )
+        return context, route(logits, route_mask, self.top_k, self.normalize_topk)
+
+    def _head(
+        self, step: int, query: np.ndarray, noise: np.ndarray, queries: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The Gaussian head: μ, σ and the waypoint of this step; the query it stores for the
+        next step goes into ``queries``."""
+        mu, sigma, waypoint, stored = self.graphs["step_head"].run(
+            None, {"query": query, "noise": noise}
+        )
+        if step + 1 < self.num_steps:
+            queries[:, step + 1] = stored
+        return mu, sigma, waypoint
 
     def refine(
         self,
@@ -555,7 +525,7 @@ class PlannerRuntime:
             "agent_queries": np.tile(perception["agent_queries"], (repeats, 1, 1)),
             "ego_query": planning_query,
         }
-        return self.sessions["refinement"].run(None, feeds)[0]
+        return self.graphs["refinement"].run(None, feeds)[0]
 
     # ------------------------------------------------------------------ plan
     def plan(
@@ -569,26 +539,17 @@ class PlannerRuntime:
         seed: int | None = None,
         command: np.ndarray | None = None,
     ) -> PlanResult:
-        """Plan for a batch of feature arrays (see the module docstring for the run layout)."""
-        if samples < 0:
-            raise ValueError(f"samples must be >= 0, got {samples}")
+        """Plan for a batch of feature arrays with the :class:`~artemis.core.plan.PlanOptions`
+        ``proposals``, ``samples`` and ``seed`` (see the module docstring for the run layout);
+        ``command`` forces command routing (indices into ``DRIVING_COMMANDS``)."""
+        options = PlanOptions(proposals=proposals, samples=samples, seed=seed)
         start = time.perf_counter()
         camera, lidar, status = self._validated(camera, lidar, status)
-        batch = status.shape[0]
         routed = self.route_mask(status, command)
-        if self.layout == "transfuser":
-            return self._plan_transfuser(camera, lidar, status, proposals, samples, start)
-        masks = [routed]
-        if proposals:
-            masks += [one_hot(np.full(batch, e), self.num_experts) for e in range(self.num_experts)]
-        masks += [routed] * samples
-        runs = len(masks)
-        noise = np.zeros((self.num_steps, runs, batch, POSE_DIM), dtype=np.float32)
-        if samples:
-            noise[:, runs - samples :] = sample_noise(
-                np.random.default_rng(seed), samples, self.num_steps, batch
-            )
-        noise = noise.reshape(self.num_steps, runs * batch, POSE_DIM)
+        if self.transfuser is not None:
+            return self.transfuser.plan(camera, lidar, status, options, start)
+        masks = self._run_masks(routed, options)
+        noise = self._run_noise(options, len(masks), status.shape[0])
 
         t0 = time.perf_counter()
         perception = self.perceive(camera, lidar, status)
@@ -599,65 +560,61 @@ class PlannerRuntime:
         t3 = time.perf_counter()
         refined = self.refine(decoded["waypoint"], decoded["planning_query"], perception)
         t4 = time.perf_counter()
+        timings = {
+            "perception": (t1 - t0) * 1e3,
+            "bev_kv": (t2 - t1) * 1e3,
+            "decoder": (t3 - t2) * 1e3,
+            "refinement": (t4 - t3) * 1e3,
+            "total": (t4 - start) * 1e3,
+        }
+        return self._result(options, len(masks), perception, decoded, refined, timings)
+
+    def _run_masks(self, routed: np.ndarray, options: PlanOptions) -> list[np.ndarray]:
+        """The route mask of every run: the routed one, one per forced expert with
+        proposals, then the routed one again per sample."""
+        batch = routed.shape[0]
+        masks = [routed]
+        if options.proposals:
+            masks += [one_hot(np.full(batch, e), self.num_experts) for e in range(self.num_experts)]
+        return masks + [routed] * options.samples
+
+    def _run_noise(self, options: PlanOptions, runs: int, batch: int) -> np.ndarray:
+        """The head's noise [T, R·B, 3]: zero, except the sampled runs' (the last ones)."""
+        noise = np.zeros((self.num_steps, runs, batch, POSE_DIM), dtype=np.float32)
+        if options.samples:
+            noise[:, runs - options.samples :] = options.noise(self.num_steps, batch)
+        return noise.reshape(self.num_steps, runs * batch, POSE_DIM)
+
+    def _result(
+        self,
+        options: PlanOptions,
+        runs: int,
+        perception: Mapping[str, np.ndarray],
+        decoded: Mapping[str, np.ndarray],
+        refined: np.ndarray,
+        timings: dict[str, float],
+    ) -> PlanResult:
+        """Split the stacked runs back into the routed plan, proposals and samples."""
+        batch = refined.shape[0] // runs
 
         def per_run(array: np.ndarray) -> np.ndarray:
             return array.reshape(runs, batch, *array.shape[1:])
 
         refined_runs = per_run(refined)
-        first_sample = 1 + (self.num_experts if proposals else 0)
+        first_sample = 1 + (self.num_experts if options.proposals else 0)
         return PlanResult(
             trajectory=refined_runs[0],
             initial_trajectory=per_run(decoded["waypoint"])[0],
             sigma=per_run(decoded["sigma"])[0],
             router_weights=per_run(decoded["router_weights"])[0],
             topk_indices=per_run(decoded["topk_indices"])[0],
-            proposals=refined_runs[1:first_sample].swapaxes(0, 1) if proposals else None,
-            samples=refined_runs[first_sample:].swapaxes(0, 1) if samples else None,
+            proposals=refined_runs[1:first_sample].swapaxes(0, 1) if options.proposals else None,
+            samples=refined_runs[first_sample:].swapaxes(0, 1) if options.samples else None,
             perception={k: perception[k] for k in PERCEIVED},
-            timings_ms={
-                "perception": (t1 - t0) * 1e3,
-                "bev_kv": (t2 - t1) * 1e3,
-                "decoder": (t3 - t2) * 1e3,
-                "refinement": (t4 - t3) * 1e3,
-                "total": (t4 - start) * 1e3,
-            },
+            timings_ms=timings,
             expert_rows=dict(
                 zip(self.manifest.experts.all_names, decoded["expert_rows"].tolist(), strict=True)
             ),
-        )
-
-    def _plan_transfuser(
-        self,
-        camera: np.ndarray,
-        lidar: np.ndarray,
-        status: np.ndarray,
-        proposals: bool,
-        samples: int,
-        start: float,
-    ) -> PlanResult:
-        """Perception, then all poses at once (see the module docstring)."""
-        t0 = time.perf_counter()
-        perception = self.perceive(camera, lidar, status)
-        t1 = time.perf_counter()
-        feeds = {"bev_tokens": perception["bev_tokens"], "ego_query": perception["ego_query"]}
-        trajectory = self.sessions["trajectory"].run(None, feeds)[0]
-        t2 = time.perf_counter()
-        batch, steps = trajectory.shape[:2]
-        return PlanResult(
-            trajectory=trajectory,
-            initial_trajectory=trajectory,
-            sigma=np.ones_like(trajectory),
-            router_weights=np.ones((batch, steps, 1), dtype=np.float32),
-            topk_indices=np.zeros((batch, steps, 1), dtype=np.int64),
-            proposals=trajectory[:, None] if proposals else None,
-            samples=np.repeat(trajectory[:, None], samples, axis=1) if samples else None,
-            perception={k: perception[k] for k in PERCEIVED},
-            timings_ms={
-                "perception": (t1 - t0) * 1e3,
-                "decoder": (t2 - t1) * 1e3,
-                "total": (t2 - start) * 1e3,
-            },
-            expert_rows={self.manifest.experts.names[0]: batch},
         )
 
     def warmup(self, runs: int = 1, proposals: bool = True) -> PlanResult:

@@ -29,6 +29,8 @@ SOURCE_GLOBS = (
     "export/*.py",
     "core/*.py",
     "service/runtime.py",
+    "service/sessions.py",
+    "service/loaded_bundle.py",
     "tests/export/conftest.py",
     "tests/export_helpers.py",
 )
