@@ -14,11 +14,11 @@ import importlib.util
 import logging
 import signal
 import sys
-from functools import partial
 
-from artemis.core.manifest import BundleError, load_bundle_manifest
+from artemis.core.manifest import BundleError
 from artemis.service.errors import BAD_BUNDLE
 from artemis.service.execution import ExecutionError, resolve_execution
+from artemis.service.loaded_bundle import load_bundle
 from artemis.service.logging import LOGGER_NAME, configure_logging
 from artemis.service.settings import ServiceSettings, add_setting_flags, settings_from_env
 
@@ -60,7 +60,6 @@ def main(argv: list[str] | None = None) -> int:
     import uvicorn
 
     from artemis.service.app import create_app
-    from artemis.service.runtime import PlannerRuntime
 
     try:
         settings = resolve_settings(list(sys.argv[1:] if argv is None else argv))
@@ -68,15 +67,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"artemis serve: {exc}", file=sys.stderr)
         return EXIT_BAD_BUNDLE
     configure_logging(settings.log_level)
-    bundle = settings.bundle_dir
     try:
-        manifest = load_bundle_manifest(bundle, verify=True)
+        bundle = load_bundle(settings.bundle_dir, verify=True)
     except BundleError as exc:
         hint = "" if settings.bundle else " (no --bundle given: this is the shipped demo bundle)"
         print(f"artemis serve: {BAD_BUNDLE}{hint}: {exc}", file=sys.stderr)
         return EXIT_BAD_BUNDLE
     try:
-        resolve_execution(manifest.execution, settings.provider, settings.precision)
+        resolve_execution(bundle.manifest.execution, settings.provider, settings.precision)
     except ExecutionError as exc:
         print(f"artemis serve: {exc}", file=sys.stderr)
         return EXIT_BAD_BUNDLE
@@ -88,9 +86,9 @@ def main(argv: list[str] | None = None) -> int:
         if server is not None:
             server.should_exit = True
 
-    # The bundle was verified just above (for the one-line refusal); the runtime need not
-    # hash it again.
-    app = create_app(settings, partial(PlannerRuntime, verify=False), on_fatal=on_fatal)
+    # The bundle was loaded and verified just above (for the one-line refusal): start-up takes
+    # it as it is, without parsing or hashing it again.
+    app = create_app(settings, on_fatal=on_fatal, bundle=bundle)
     parser = http_parser()
     log.info(f"HTTP parser: {parser}")
     config = uvicorn.Config(

@@ -30,9 +30,9 @@ def client() -> Iterator[TestClient]:
     async def health() -> dict[str, str]:
         return {"status": "ok"}
 
-    from artemis.service.app import _install_handlers
+    from artemis.service.handlers import install_handlers
 
-    _install_handlers(app)
+    install_handlers(app)
     metrics = ServiceMetrics()
     app.add_middleware(ApiKeyMiddleware, api_key="s3cret", protected=["/plan"])
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=LIMIT)
