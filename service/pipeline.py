@@ -18,11 +18,11 @@ from artemis.core.config import FeatureConfig
 from artemis.core.manifest import Manifest
 from artemis.service.decode import decode_cameras, decode_lidar, invalid
 from artemis.service.diagnostics import RoutingDiagnostics
-from artemis.service.features import camera_features, lidar_features, status_features
 from artemis.service.metrics import ServiceMetrics
 from artemis.service.parsing import BinaryPlanRequest
 from artemis.service.perception import perception_out
 from artemis.service.prepared import Prepared
+from artemis.service.request_features import camera_features, lidar_features, status_features
 from artemis.service.schemas import (
     ModelInfo,
     PlanRequest,
@@ -34,7 +34,8 @@ from artemis.service.schemas import (
 
 
 class Runtime(Protocol):
-    """What the service needs of ``artemis.service.runtime.PlannerRuntime``."""
+    """What the service needs of ``artemis.service.runtime.PlannerRuntime``; ``plan`` takes
+    the :class:`~artemis.core.plan.PlanOptions` as keywords."""
 
     manifest: Manifest
     digest: str
@@ -135,12 +136,12 @@ class Planner:
         # error is reported first, as the cameras come first in the contract.
         lidar_job = self.decode_pool.submit(self._lidar, request)
         try:
-            camera_cfg = self.feature_config.camera
+            camera_config = self.feature_config.camera
             images = decode_cameras(
                 request.cameras,
-                camera_cfg.cameras,
+                camera_config.cameras,
                 self.max_image_pixels,
-                camera_cfg,
+                camera_config,
                 self.decode_pool,
             )
         except BaseException:
@@ -188,9 +189,7 @@ class Planner:
             np.stack([p.camera for p in batch]),
             np.stack([p.lidar for p in batch]),
             np.stack([p.status for p in batch]),
-            proposals=first.proposals,
-            samples=first.samples,
-            seed=first.seed,
+            **first.options.as_kwargs(),
         )
         runtime_ms = _ms(started)
         weights = np.asarray(result.router_weights)

@@ -19,9 +19,9 @@ from service_bundle import BundleFiles, wait_ready
 from artemis.service.app import create_app
 from artemis.service.decode import decode_cameras, decode_image
 from artemis.service.errors import ApiError, bounded, error_body, name_list
-from artemis.service.features import status_features
 from artemis.service.image_header import image_header
 from artemis.service.parsing import is_json_media_type, parse_plan_request
+from artemis.service.request_features import status_features
 from artemis.service.settings import MAX_ERROR_MESSAGE_CHARS, ServiceSettings
 
 CAMS = ("cam_l0", "cam_f0", "cam_r0")

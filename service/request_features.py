@@ -1,4 +1,5 @@
-"""Decoded payload → model inputs, through ``artemis.core.features`` (the training code).
+"""A request's decoded payload → model inputs, through ``artemis.core.features`` (the
+training code), with the client's errors as 422.
 
 One thin adapter so the service builds features with exactly the functions and the
 preprocessing config (from the bundle manifest) that the training cache used. A payload the
