@@ -312,7 +312,8 @@ class Load:
                 except Exception as exc:
                     outcome = Outcome(started, time.perf_counter() - started, variant, repr(exc))
                 else:
-                    deviation = np.abs(plan.trajectory_array() - self.references[variant]).max()
+                    difference = plan.trajectory_array() - self.references[variant]
+                    deviation = float(np.abs(difference).max())
                     outcome = Outcome(
                         started, time.perf_counter() - started, variant, "", deviation
                     )
@@ -375,13 +376,15 @@ def replace(
         steps["down_after_sigterm_s"] = round(time.perf_counter() - terminated, 3)
     steps["exit_code"] = old.wait_exit()
     steps["drained_after_sigterm_s"] = round(time.perf_counter() - terminated, 3)
+    started = time.perf_counter()
     new = Replica(old.port, folder / f"{name}-{mode}-new.log", grace_s)
     replicas[index] = new
     new.wait_ready()
+    steps["new_ready_after_start_s"] = round(time.perf_counter() - started, 3)
     if mode == "prestop":
         lb.set_state(name, "ready")
     lb.wait_status(name, "UP")
-    steps["up_after_start_s"] = round(time.perf_counter() - terminated, 3)
+    steps["new_up_after_sigterm_s"] = round(time.perf_counter() - terminated, 3)
     steps["total_s"] = round(time.perf_counter() - start, 3)
     return steps
 
@@ -457,9 +460,9 @@ def run_roll(
         "failed": len(failed),
         "lost": sent - len(outcomes),
         "errors": errors,
-        "mismatched": sum(o.deviation > ATOL for o in answered),
+        "mismatched": sum(bool(o.deviation > ATOL) for o in answered),
         "max_deviation": float(max((o.deviation for o in answered), default=0.0)),
-        "bit_identical": sum(o.deviation == 0.0 for o in answered),
+        "bit_identical": sum(bool(o.deviation == 0.0) for o in answered),
         "latency_ms": {"steady": latency_ms(steady), "roll": latency_ms(rolling)},
         "roll_s": round(roll_end - roll_start, 3),
         "steady_throughput_rps": round(len(steady_done) / (roll_start - steady_start), 2),
@@ -496,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
         request="examples/scene, driving commands left/straight/right in turn",
         replica="artemis serve, ARTEMIS_THREADS=1, ARTEMIS_WORKERS=1, 127.0.0.1",
     )
-    result = {"machine": record, "ok_tolerance": ATOL}
+    result = {"machine": record, "match_tolerance": ATOL}
     result["modes"] = {
         mode: run_roll(mode, args.clients, args.steady_s, pause_s=args.pause_s)
         for mode in args.modes
