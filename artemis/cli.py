@@ -12,7 +12,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("artemis.demo:main", "the shipped bundle plans the example scene: summary + plot"),
     "forward": (
-        "artemis.model.forward:main",
+        "artemis.model.forward_cli:main",
         "PyTorch forward pass of a config with random weights: sizes, plan, routing",
     ),
     "world": ("artemis.world.cli:main", "generate / show synthetic NAVSIM-format data"),
@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("artemis.export.cli:main", "checkpoint -> ONNX bundle"),
     "serve": ("artemis.service.cli:main", "serve a bundle over HTTP"),
     "eval": ("artemis.evaluate:main", "PDMS / EPDMS evaluation of a planner"),
+    "sim": ("artemis.sim.cli:main", "closed-loop simulation of a planner: CLS-R / CLS-NR"),
 }
 
 

@@ -181,7 +181,7 @@ def _model_planner(
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    cfg = ScoringConfig()
+    config = ScoringConfig()
     if args.force_expert is not None and args.checkpoint is None:
         print("artemis eval: --force-expert needs --checkpoint", file=sys.stderr)
         return 2
@@ -198,11 +198,11 @@ def main(argv: list[str] | None = None) -> int:
     tasks = select_tokens(args.data, args.split, NAVTEST_FILTER, args.max_tokens)
     tokens = [t for _, t in tasks]
     if args.planner in BUILTIN:
-        planner = builtin_planner(args.planner, cfg)
+        planner = builtin_planner(args.planner, config)
     elif args.planner == "ego-mlp":
         planner = _ego_mlp(args, tokens)
     elif args.trajectories is not None:
-        planner = TrajectoriesPlanner.from_file(args.trajectories, cfg)
+        planner = TrajectoriesPlanner.from_file(args.trajectories, config)
     else:
         planner = _model_planner(args, tokens, routing)
     with warnings.catch_warnings(record=True) as caught:
@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
             args.split,
             planner,
             args.out,
-            cfg,
+            config,
             NAVTEST_FILTER,
             cache_dir=args.cache,
             workers=args.workers,

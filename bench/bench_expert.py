@@ -44,7 +44,7 @@ def score_seed(root: Path, seed: int, logs: int, world: WorldConfig, workers: in
     list(generate_split(root, SPLIT, logs, seed, world, workers=workers, sensors=False))
     unfiltered = ScoringConfig(metrics=MetricConfig(human_penalty_filter=False))
     raw = evaluate(
-        root, SPLIT, HumanPlanner(unfiltered), cfg=unfiltered, workers=workers, progress=False
+        root, SPLIT, HumanPlanner(unfiltered), config=unfiltered, workers=workers, progress=False
     )
     filtered = evaluate(root, SPLIT, HumanPlanner(ScoringConfig()), workers=workers, progress=False)
     rows = [r for r in raw.rows if r["valid"]]

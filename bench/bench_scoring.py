@@ -46,10 +46,10 @@ def bench(data: Path, split: str, repeats: int) -> dict:
         build_s = time.perf_counter() - t0
 
         def cold() -> None:
-            evaluate(data, split, planner, cfg=cfg, progress=False)
+            evaluate(data, split, planner, config=cfg, progress=False)
 
         def warm() -> None:
-            evaluate(data, split, planner, cfg=cfg, cache_dir=cache, progress=False)
+            evaluate(data, split, planner, config=cfg, cache_dir=cache, progress=False)
 
         return {
             "data": str(data.relative_to(ROOT) if data.is_relative_to(ROOT) else data),

@@ -105,12 +105,12 @@ class FeatureReader(CalibrationDataReader):
 
 
 def random_calibration(
-    cfg: FeatureConfig, num: int, seed: int = 0, lidar_channels: int | None = None
+    config: FeatureConfig, num: int, seed: int = 0, lidar_channels: int | None = None
 ) -> list[Features]:
     """Random feature tensors in the features' value ranges ([0, 1] images and histograms,
     a one-hot command, velocity and acceleration of a few m/s)."""
     rng = np.random.default_rng(seed)
-    channels = cfg.lidar.channels if lidar_channels is None else lidar_channels
+    channels = config.lidar.channels if lidar_channels is None else lidar_channels
     samples = []
     for _ in range(num):
         status = np.zeros((1, STATUS_DIM), np.float32)
@@ -118,8 +118,10 @@ def random_calibration(
         status[0, 4:] = rng.normal(0.0, 2.0, 4)
         samples.append(
             {
-                "camera": rng.random((1, 3, cfg.camera.height, cfg.camera.width), np.float32),
-                "lidar": rng.random((1, channels, cfg.lidar.height, cfg.lidar.width), np.float32),
+                "camera": rng.random((1, 3, config.camera.height, config.camera.width), np.float32),
+                "lidar": rng.random(
+                    (1, channels, config.lidar.height, config.lidar.width), np.float32
+                ),
                 "status": status,
             }
         )
@@ -127,12 +129,12 @@ def random_calibration(
 
 
 def cache_calibration(
-    cache_root: str | Path, split: str, cfg: FeatureConfig, num: int
+    cache_root: str | Path, split: str, config: FeatureConfig, num: int
 ) -> list[Features]:
     """Up to ``num`` samples of a feature-cache split, evenly spaced over its tokens."""
     from artemis.model.data.dataset import CachedDataset
 
-    dataset = CachedDataset(cache_root, split, cfg)
+    dataset = CachedDataset(cache_root, split, config)
     indices = np.unique(np.linspace(0, len(dataset) - 1, min(num, len(dataset))).astype(int))
     samples = []
     for index in indices:

@@ -38,14 +38,14 @@ class EgoMLPConfig:
 class EgoMLP(nn.Module):
     """status [B, 8] -> poses [B, num_poses, 3]; inputs are standardised by stored statistics."""
 
-    def __init__(self, cfg: EgoMLPConfig):
+    def __init__(self, config: EgoMLPConfig):
         super().__init__()
-        self.cfg = cfg
-        dims = [STATUS_DIM] + [cfg.hidden] * cfg.layers
+        self.config = config
+        dims = [STATUS_DIM] + [config.hidden] * config.layers
         blocks: list[nn.Module] = []
         for a, b in itertools.pairwise(dims):
             blocks += [nn.Linear(a, b), nn.ReLU()]
-        blocks.append(nn.Linear(dims[-1], cfg.num_poses * POSE_DIM))
+        blocks.append(nn.Linear(dims[-1], config.num_poses * POSE_DIM))
         self.net = nn.Sequential(*blocks)
         self.register_buffer("mean", torch.zeros(STATUS_DIM))
         self.register_buffer("std", torch.ones(STATUS_DIM))
@@ -54,7 +54,7 @@ class EgoMLP(nn.Module):
         if status.ndim != 2 or status.shape[1] != STATUS_DIM:
             raise ValueError(f"status must be [B, {STATUS_DIM}], got {tuple(status.shape)}")
         out = self.net((status - self.mean) / self.std)
-        return out.reshape(-1, self.cfg.num_poses, POSE_DIM)
+        return out.reshape(-1, self.config.num_poses, POSE_DIM)
 
 
 def scene_status(scene: Scene) -> np.ndarray:
@@ -63,21 +63,21 @@ def scene_status(scene: Scene) -> np.ndarray:
     return ego_status(velocity, acceleration, command)
 
 
-def train_ego_mlp(scenes: list[Scene], cfg: EgoMLPConfig | None = None) -> EgoMLP:
+def train_ego_mlp(scenes: list[Scene], config: EgoMLPConfig | None = None) -> EgoMLP:
     """Fit the MLP (full-batch AdamW, L1) to the GT futures of ``scenes``."""
-    cfg = cfg or EgoMLPConfig()
+    config = config or EgoMLPConfig()
     if not scenes:
         raise ValueError("train_ego_mlp needs at least one scene")
     status = torch.as_tensor(np.stack([scene_status(s) for s in scenes]), dtype=torch.float32)
     target = torch.as_tensor(
-        np.stack([s.ego_future_trajectory(cfg.num_poses) for s in scenes]), dtype=torch.float32
+        np.stack([s.ego_future_trajectory(config.num_poses) for s in scenes]), dtype=torch.float32
     )
-    torch.manual_seed(cfg.seed)
-    model = EgoMLP(cfg)
+    torch.manual_seed(config.seed)
+    model = EgoMLP(config)
     model.mean.copy_(status.mean(0))
     model.std.copy_(status.std(0, unbiased=False).clamp_min(1e-3))
-    optim = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    for _ in range(cfg.steps):
+    optim = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    for _ in range(config.steps):
         optim.zero_grad()
         loss = (model(status) - target).abs().mean()
         loss.backward()
@@ -94,7 +94,7 @@ def predict(model: EgoMLP, scenes: list[Scene]) -> dict[str, np.ndarray]:
 
 
 def save_ego_mlp(model: EgoMLP, path: Path) -> None:
-    torch.save({"config": asdict(model.cfg), "model": model.state_dict()}, path)
+    torch.save({"config": asdict(model.config), "model": model.state_dict()}, path)
 
 
 def load_ego_mlp(path: Path) -> EgoMLP:

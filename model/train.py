@@ -83,7 +83,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def train_config_from_args(args: argparse.Namespace) -> TrainConfig:
-    cfg = TrainConfig.load(args.train_config) if args.train_config else TrainConfig()
+    train_config = TrainConfig.load(args.train_config) if args.train_config else TrainConfig()
     overrides: dict[str, Any] = {
         "steps_perception": args.steps_perception,
         "steps_e2e": args.steps_e2e,
@@ -100,7 +100,7 @@ def train_config_from_args(args: argparse.Namespace) -> TrainConfig:
     }
     if args.no_progress:
         overrides["progress"] = False
-    return cfg.replace(**{k: v for k, v in overrides.items() if v is not None})
+    return train_config.replace(**{k: v for k, v in overrides.items() if v is not None})
 
 
 def model_config_from_args(args: argparse.Namespace) -> ArtemisConfig:
@@ -172,10 +172,10 @@ def run_training(args: argparse.Namespace) -> int:
     from artemis.model.training.distributed import barrier, init_distributed, shutdown
     from artemis.model.training.loop import Trainer
 
-    cfg = train_config_from_args(args)
+    train_config = train_config_from_args(args)
     config = model_config_from_args(args)
     with_pdms = val_pdms_enabled(args)
-    ctx = init_distributed(cfg.device)
+    ctx = init_distributed(train_config.device)
     try:
         root = Path(args.cache) if args.cache else Path(args.data) / "artemis-cache"
         train_splits = split_names(args.split)
@@ -183,12 +183,12 @@ def run_training(args: argparse.Namespace) -> int:
         if ctx.is_main:
             for split in splits:
                 ensure_cache(args.data, split, config, root, args.cache_workers)
-        hooks = [build_pdms_hook(args, cfg.progress)] if with_pdms and ctx.is_main else []
+        hooks = [build_pdms_hook(args, train_config.progress)] if with_pdms and ctx.is_main else []
         barrier(ctx)
         train_set = splits_dataset(root, train_splits, config.features)
         val_set = CachedDataset(root, args.val_split, config.features) if args.val_split else None
         trainer = Trainer(
-            config, cfg, train_set, args.out, ctx, val_set, resume=args.resume, hooks=hooks
+            config, train_config, train_set, args.out, ctx, val_set, resume=args.resume, hooks=hooks
         )
         _install_stop_handlers(trainer)
         summary = trainer.run()

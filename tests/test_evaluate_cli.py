@@ -6,17 +6,14 @@ JPEGs and PCDs at the paths its pickles name (the scores are not the point, the 
 
 from __future__ import annotations
 
-import importlib
 import json
 import shutil
-import sys
 
 import numpy as np
 import pytest
 import torch
 from PIL import Image
 
-import artemis.evaluate
 from artemis.core.config import CAMERA_NAMES
 from artemis.evaluate import main
 from artemis.model.baselines import (
@@ -137,13 +134,3 @@ def test_eval_cli_checkpoint_plans_with_the_model(data_with_sensors, tmp_path):
         main([*argv, "--force-expert", "9"])
     planner_argv = ["--data", str(data_with_sensors), "--split", "mini", "--out", str(forced)]
     assert main([*planner_argv, "--planner", "human", "--force-expert", "1"]) == 2
-
-
-def test_the_model_path_is_a_deprecated_alias(monkeypatch):
-    monkeypatch.delitem(sys.modules, "artemis.model.evaluate", raising=False)
-    with pytest.warns(DeprecationWarning, match="import artemis.evaluate"):
-        old = importlib.import_module("artemis.model.evaluate")
-    assert old is artemis.evaluate and old.main is main
-    from artemis.model.evaluate import build_parser
-
-    assert build_parser is artemis.evaluate.build_parser

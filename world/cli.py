@@ -117,14 +117,14 @@ def generate(args: argparse.Namespace) -> int:
     from artemis.world.synthetic.config import WorldConfig
     from artemis.world.synthetic.generate import generate_split
 
-    cfg = WorldConfig()
+    config = WorldConfig()
     if args.image_size:
-        cfg = cfg.with_image_size(*args.image_size)
+        config = config.with_image_size(*args.image_size)
     try:
         if args.cameras is not None:
-            cfg = cfg.with_cameras(args.cameras)
+            config = config.with_cameras(args.cameras)
         if args.layouts or args.turns:
-            cfg = cfg.with_mix(args.layouts, args.turns)
+            config = config.with_mix(args.layouts, args.turns)
     except ValueError as exc:
         print(f"artemis world generate: {exc}", file=sys.stderr)
         return 2
@@ -135,7 +135,7 @@ def generate(args: argparse.Namespace) -> int:
         args.split,
         args.scenes,
         args.seed,
-        cfg,
+        config,
         workers=args.workers,
         sensors=not args.no_sensors,
     ):
@@ -171,16 +171,16 @@ def show(args: argparse.Namespace) -> int:
 
     loader = SceneLoader(args.data, args.split, SHOW_FILTER)
     scene = loader.get_scene(args.token)
-    cfg = FeatureConfig()
+    config = FeatureConfig()
     cur = scene.current_index
-    images = {name: scene.camera_image(cur, name.upper()) for name in cfg.camera.cameras}
-    stitched = stitch_cameras(images, cfg.camera)
-    bev = lidar_bev(scene.lidar_points(cur).T, cfg.lidar)[-1]
-    sem = bev_semantic_target(scene, cfg)
-    traj = trajectory_target(scene, cfg)
+    images = {name: scene.camera_image(cur, name.upper()) for name in config.camera.cameras}
+    stitched = stitch_cameras(images, config.camera)
+    bev = lidar_bev(scene.lidar_points(cur).T, config.lidar)[-1]
+    sem = bev_semantic_target(scene, config)
+    traj = trajectory_target(scene, config)
     fig = plt.figure(figsize=(16, 9))
     grid = fig.add_gridspec(2, 3, height_ratios=[1, 1.6])
-    for k, name in enumerate(cfg.camera.cameras):
+    for k, name in enumerate(config.camera.cameras):
         ax = fig.add_subplot(grid[0, k])
         ax.imshow(images[name])
         ax.set_title(name.upper())
@@ -189,7 +189,7 @@ def show(args: argparse.Namespace) -> int:
     ax.imshow(stitched.transpose(1, 2, 0), aspect="auto")
     ax.set_title(f"stitched {stitched.shape[2]}x{stitched.shape[1]}")
     ax.axis("off")
-    lc = cfg.lidar
+    lc = config.lidar
     ax = fig.add_subplot(grid[1, 1])
     # Rows are x (forward), columns y (left): show forward up, left to the left.
     ax.imshow(
@@ -200,7 +200,7 @@ def show(args: argparse.Namespace) -> int:
     ax.set_title("LiDAR BEV (above split height)")
     ax.set_xlabel("y [m] (left)")
     ax.set_ylabel("x [m] (forward)")
-    tc = cfg.target
+    tc = config.target
     ax = fig.add_subplot(grid[1, 2])
     half_w = tc.bev_width * tc.bev_pixel_size / 2
     ax.imshow(

@@ -3,7 +3,7 @@
 ``<root>/scenarios/<split>/<log_name>.json`` holds one log's label: its road ``layout``, the
 ego's ``manoeuvre`` and, per event, the frame indices where it is active. navsim lists every
 file under ``navsim_logs/<split>/`` as a log, so the sidecars live in a folder of their own.
-The synthetic world writes them (``world/synthetic/scenario.py``); data of another source
+The synthetic world writes them (``world/synthetic/scenario_labels.py``); data of another source
 simply has none. A token's labels are its log's layout and manoeuvre, and the events active
 from its current frame to the end of its future horizon.
 """
@@ -173,6 +173,7 @@ class ClosedLoopScenario:
     layout: str
     manoeuvre: str
     events: tuple[str, ...]
+    map_location: str = ""
 
     @property
     def scenario_id(self) -> str:
@@ -188,10 +189,12 @@ def closed_loop_scenarios(
     frame_tokens: Mapping[str, Sequence[str]],
     stride: int = 10,
     horizon_frames: int = 30,
+    locations: Mapping[str, str] | None = None,
 ) -> list[ClosedLoopScenario]:
     """Every start of every labelled log: frames ``HISTORY_FRAMES``, ``+stride``, ... that keep
     :data:`FUTURE_FRAMES` logged frames ahead. ``frame_tokens`` is each log's frame tokens in
-    order; events are those active over ``horizon_frames`` (15 s at 2 Hz by default)."""
+    order, ``locations`` its map location; events are those active over ``horizon_frames``
+    (15 s at 2 Hz by default)."""
     if stride < 1:
         raise ValueError(f"stride must be at least 1, got {stride}")
     out = []
@@ -201,7 +204,13 @@ def closed_loop_scenarios(
             events = label.events_between(start, start + horizon_frames)
             out.append(
                 ClosedLoopScenario(
-                    log_name, start, tokens[start], label.layout, label.manoeuvre, events
+                    log_name,
+                    start,
+                    tokens[start],
+                    label.layout,
+                    label.manoeuvre,
+                    events,
+                    (locations or {}).get(log_name, ""),
                 )
             )
     return out
@@ -261,9 +270,10 @@ def list_closed_loop(
     from artemis.world.navsim.logs import list_logs, load_log
 
     labels = read_scenarios(data_root, split)
-    tokens = {
-        path.stem: [str(frame["token"]) for frame in load_log(path)]
-        for path in list_logs(data_root, split)
-        if path.stem in labels
-    }
-    return closed_loop_scenarios(labels, tokens, stride, horizon_frames)
+    tokens, locations = {}, {}
+    for path in list_logs(data_root, split):
+        if path.stem in labels:
+            frames = load_log(path)
+            tokens[path.stem] = [str(frame["token"]) for frame in frames]
+            locations[path.stem] = str(frames[0]["map_location"]) if frames else ""
+    return closed_loop_scenarios(labels, tokens, stride, horizon_frames, locations)

@@ -34,12 +34,12 @@ CENTERLINE_WIDTH_PX = 2  # cv2.polylines(thickness=2) in Transfuser
 AGENT_CLASS = "vehicle"
 
 
-def _sub(cfg: object, kind: type) -> object:
-    if isinstance(cfg, kind):
-        return cfg
-    if isinstance(cfg, FeatureConfig):
-        return {TrajectoryConfig: cfg.trajectory, TargetConfig: cfg.target}[kind]
-    raise TypeError(f"expected FeatureConfig or {kind.__name__}, got {type(cfg).__name__}")
+def _sub(config: object, kind: type) -> object:
+    if isinstance(config, kind):
+        return config
+    if isinstance(config, FeatureConfig):
+        return {TrajectoryConfig: config.trajectory, TargetConfig: config.target}[kind]
+    raise TypeError(f"expected FeatureConfig or {kind.__name__}, got {type(config).__name__}")
 
 
 def _frame_interval_s(scene: Scene) -> float:
@@ -49,12 +49,12 @@ def _frame_interval_s(scene: Scene) -> float:
     return float(np.median(np.diff(stamps))) * 1e-6
 
 
-def trajectory_target(scene: Scene, cfg: FeatureConfig | TrajectoryConfig) -> np.ndarray:
+def trajectory_target(scene: Scene, config: FeatureConfig | TrajectoryConfig) -> np.ndarray:
     """Future ego poses ``[num_poses, 3]`` (x, y, heading) local to the current frame, float32.
 
     The interval must be a whole number of log frames (NAVSIM: 0.5 s = every 2 Hz frame).
     """
-    traj: TrajectoryConfig = _sub(cfg, TrajectoryConfig)  # type: ignore[assignment]
+    traj: TrajectoryConfig = _sub(config, TrajectoryConfig)  # type: ignore[assignment]
     frame_dt = _frame_interval_s(scene)
     step = round(traj.interval_s / frame_dt)
     if step < 1 or abs(step * frame_dt - traj.interval_s) > 1e-3:
@@ -65,14 +65,16 @@ def trajectory_target(scene: Scene, cfg: FeatureConfig | TrajectoryConfig) -> np
     return scene.ego_future_trajectory(traj.num_poses, step=step).astype(np.float32)
 
 
-def agent_targets(scene: Scene, cfg: FeatureConfig | TargetConfig) -> tuple[np.ndarray, np.ndarray]:
+def agent_targets(
+    scene: Scene, config: FeatureConfig | TargetConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """``(states [num_agents, 5], labels [num_agents] bool)`` of the current frame.
 
     Vehicles whose centre lies in the closed square ``±agent_range_m``, nearest first
     (stable sort). Heading is wrapped to [-π, π) (navsim keeps the unwrapped ``gt_boxes``
     yaw; the agent head predicts tanh·π, so a wrapped target is reachable and equivalent).
     """
-    tgt: TargetConfig = _sub(cfg, TargetConfig)  # type: ignore[assignment]
+    tgt: TargetConfig = _sub(config, TargetConfig)  # type: ignore[assignment]
     agents = scene.agents()
     states = np.zeros((tgt.num_agents, 5), dtype=np.float32)
     labels = np.zeros(tgt.num_agents, dtype=bool)
@@ -145,7 +147,7 @@ def _local_geometries(scene: Scene, layers: Iterable[str], radius: float) -> lis
     return list(local)
 
 
-def bev_semantic_target(scene: Scene, cfg: FeatureConfig | TargetConfig) -> np.ndarray:
+def bev_semantic_target(scene: Scene, config: FeatureConfig | TargetConfig) -> np.ndarray:
     """The BEV semantic map ``int64 [bev_height, bev_width]`` of the current frame.
 
     Rows are x = 0 … height·size m ahead, columns y = -width/2·size … +width/2·size (left
@@ -155,7 +157,7 @@ def bev_semantic_target(scene: Scene, cfg: FeatureConfig | TargetConfig) -> np.n
     ``cv2.fillPoly``; rasterisation is Pillow's (boundary pixels included, as cv2 with integer
     vertices), so single edge pixels may differ from navsim's cv2 output.
     """
-    tgt: TargetConfig = _sub(cfg, TargetConfig)  # type: ignore[assignment]
+    tgt: TargetConfig = _sub(config, TargetConfig)  # type: ignore[assignment]
     if tgt.bev_num_classes != len(BEV_CLASSES) + 1:
         raise ValueError(
             f"bev_num_classes is {tgt.bev_num_classes}; the painted classes are {len(BEV_CLASSES) + 1}"

@@ -72,32 +72,32 @@ class CacheSummary:
         return not self.failed
 
 
-def compute_features(scene: Any, cfg: FeatureConfig) -> dict[str, np.ndarray]:
+def compute_features(scene: Any, config: FeatureConfig) -> dict[str, np.ndarray]:
     """Model inputs (camera, lidar, status) of one scene at its current frame."""
     from artemis.core import features
 
     i = scene.current_index
-    images = scene.camera_images(i, cfg.camera.cameras, cfg.camera)
+    images = scene.camera_images(i, config.camera.cameras, config.camera)
     points = np.asarray(scene.lidar_points(i), dtype=np.float32)
     velocity, acceleration, command = scene.ego_status()
     return {
-        "camera": features.stitch_cameras(images, cfg.camera),
-        "lidar": features.lidar_bev(points.T, cfg.lidar),
+        "camera": features.stitch_cameras(images, config.camera),
+        "lidar": features.lidar_bev(points.T, config.lidar),
         "status": features.ego_status(velocity, acceleration, command),
     }
 
 
-def compute_entry(scene: Any, cfg: FeatureConfig) -> dict[str, np.ndarray]:
+def compute_entry(scene: Any, config: FeatureConfig) -> dict[str, np.ndarray]:
     """Features and targets of one scene at its current frame, as cache arrays."""
     from artemis.world import targets
 
-    agent_states, agent_labels = targets.agent_targets(scene, cfg)
+    agent_states, agent_labels = targets.agent_targets(scene, config)
     return {
-        **compute_features(scene, cfg),
-        "trajectory": targets.trajectory_target(scene, cfg),
+        **compute_features(scene, config),
+        "trajectory": targets.trajectory_target(scene, config),
         "agent_states": agent_states,
         "agent_labels": agent_labels,
-        "bev_semantic_map": targets.bev_semantic_target(scene, cfg),
+        "bev_semantic_map": targets.bev_semantic_target(scene, config),
     }
 
 
@@ -105,11 +105,16 @@ class _TokenWriter:
     """Opens the split once and writes the entry of one token at a time (one per process)."""
 
     def __init__(
-        self, data_root: str, split: str, build: CacheBuildConfig, cfg: FeatureConfig, folder: Path
+        self,
+        data_root: str,
+        split: str,
+        build: CacheBuildConfig,
+        config: FeatureConfig,
+        folder: Path,
     ) -> None:
         from artemis.world.navsim.scene import SceneFilter, SceneLoader
 
-        self.cfg = cfg
+        self.config = config
         self.split = split
         self.folder = folder
         self.loader = SceneLoader(data_root, split, SceneFilter(**build.scene_filter_kwargs()))
@@ -118,8 +123,8 @@ class _TokenWriter:
         try:
             scene = self.loader.get_scene(token)
             rel = entry_relpath(self.split, scene.log_name, token)
-            arrays = compute_entry(scene, self.cfg)
-            validate_entry(arrays, self.cfg, f"token {token}")
+            arrays = compute_entry(scene, self.config)
+            validate_entry(arrays, self.config, f"token {token}")
             write_entry(self.folder / rel, arrays)
             return token, rel, None
         except Exception as exc:
@@ -131,11 +136,11 @@ _WORKER: _TokenWriter | None = None
 
 
 def _init_worker(
-    data_root: str, split: str, build: dict[str, Any], cfg: dict[str, Any], folder: str
+    data_root: str, split: str, build: dict[str, Any], config: dict[str, Any], folder: str
 ) -> None:
     global _WORKER
     _WORKER = _TokenWriter(
-        data_root, split, CacheBuildConfig(**build), FeatureConfig.from_dict(cfg), Path(folder)
+        data_root, split, CacheBuildConfig(**build), FeatureConfig.from_dict(config), Path(folder)
     )
 
 
@@ -158,15 +163,15 @@ def _results(
     data_root: str,
     split: str,
     build: CacheBuildConfig,
-    cfg: FeatureConfig,
+    config: FeatureConfig,
     folder: Path,
 ) -> Iterator[tuple[str, str | None, str | None]]:
     if build.workers <= 1:
-        writer = _TokenWriter(data_root, split, build, cfg, folder)
+        writer = _TokenWriter(data_root, split, build, config, folder)
         yield from (writer(token) for token in todo)
         return
     ctx = multiprocessing.get_context("spawn")
-    init_args = (data_root, split, asdict(build), cfg.to_dict(), str(folder))
+    init_args = (data_root, split, asdict(build), config.to_dict(), str(folder))
     with ctx.Pool(build.workers, initializer=_init_worker, initargs=init_args) as pool:
         yield from pool.imap_unordered(_run_task, todo, chunksize=1)
 
@@ -182,7 +187,7 @@ def _progress(items: Iterable[Any], total: int, enabled: bool, desc: str) -> Ite
 def build_cache(
     data_root: str | Path,
     split: str,
-    cfg: FeatureConfig,
+    config: FeatureConfig,
     out: str | Path,
     build: CacheBuildConfig | None = None,
     tokens: list[str] | None = None,
@@ -192,9 +197,9 @@ def build_cache(
 
     build = build or CacheBuildConfig()
     data_root = str(Path(data_root).resolve())
-    folder = cache_dir(out, cfg)
+    folder = cache_dir(out, config)
     folder.mkdir(parents=True, exist_ok=True)
-    manifest = _open_manifest(folder, cfg)
+    manifest = _open_manifest(folder, config)
     record = manifest.splits.get(split)
     if record is not None and record.data_root != data_root:
         raise CacheError(
@@ -215,7 +220,7 @@ def build_cache(
     todo = [t for t in tokens if t not in existing]
     written = 0
     desc = f"cache {split} ({len(existing)} cached)"
-    results = _results(todo, data_root, split, build, cfg, folder)
+    results = _results(todo, data_root, split, build, config, folder)
     for n, (token, rel, error) in enumerate(_progress(results, len(todo), build.progress, desc)):
         if rel is not None:
             record.entries[token] = rel
@@ -229,13 +234,13 @@ def build_cache(
     return CacheSummary(folder, len(tokens), written, len(tokens) - len(todo), dict(record.failed))
 
 
-def _open_manifest(folder: Path, cfg: FeatureConfig) -> Manifest:
+def _open_manifest(folder: Path, config: FeatureConfig) -> Manifest:
     try:
         manifest = Manifest.load(folder)
     except CacheError:
         if (folder / "manifest.json").exists():
             raise
-        return Manifest.create(cfg)
-    if FeatureConfig.from_dict(manifest.feature_config) != cfg:
+        return Manifest.create(config)
+    if FeatureConfig.from_dict(manifest.feature_config) != config:
         raise CacheError(f"cache {folder}: manifest feature config differs from its key")
     return manifest

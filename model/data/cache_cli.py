@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         print("artemis cache: --workers must be >= 1", file=sys.stderr)
         return 2
     try:
-        cfg = resolve_config(args.config).features
+        config = resolve_config(args.config).features
         build = CacheBuildConfig(
             workers=args.workers,
             num_history_frames=args.history_frames,
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
             frame_interval=args.frame_interval or None,
             progress=not args.no_progress,
         )
-        summary = build_cache(args.data, args.split, cfg, args.out, build)
+        summary = build_cache(args.data, args.split, config, args.out, build)
     except (CacheError, FileNotFoundError, ValueError) as exc:
         print(f"artemis cache: {exc}", file=sys.stderr)
         return 2

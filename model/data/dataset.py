@@ -35,12 +35,12 @@ class CachedDataset(Dataset):
         self,
         cache_root: str | Path,
         split: str,
-        cfg: FeatureConfig,
+        config: FeatureConfig,
         allow_incomplete: bool = False,
         validate: bool = True,
     ) -> None:
-        self.folder = cache_dir(cache_root, cfg)
-        self.cfg = cfg
+        self.folder = cache_dir(cache_root, config)
+        self.config = config
         self.validate = validate
         manifest = Manifest.load(self.folder)
         if split not in manifest.splits:
@@ -67,7 +67,7 @@ class CachedDataset(Dataset):
         path = self._paths[index]
         arrays = read_entry(path)
         if self.validate:
-            validate_entry(arrays, self.cfg, str(path))
+            validate_entry(arrays, self.config, str(path))
         sample: dict[str, Any] = {
             k: torch.from_numpy(arrays[k]) for k in (*FEATURE_KEYS, *TARGET_KEYS)
         }
@@ -85,12 +85,12 @@ def split_names(value: str) -> list[str]:
     return names
 
 
-def splits_dataset(cache_root: str | Path, splits: Sequence[str], cfg: FeatureConfig) -> Dataset:
+def splits_dataset(cache_root: str | Path, splits: Sequence[str], config: FeatureConfig) -> Dataset:
     """The cached tokens of several splits, one after the other (one split: its dataset).
 
     A token in two of the splits is refused: it would be drawn twice as often as the others.
     """
-    parts = [CachedDataset(cache_root, split, cfg) for split in splits]
+    parts = [CachedDataset(cache_root, split, config) for split in splits]
     if len(parts) == 1:
         return parts[0]
     seen: dict[str, str] = {}

@@ -19,14 +19,14 @@ RANDOM_LOG = "random-log"
 
 
 def random_entry(
-    cfg: FeatureConfig, rng: np.random.Generator, command: int
+    config: FeatureConfig, rng: np.random.Generator, command: int
 ) -> dict[str, np.ndarray]:
     """One entry: noise features, ego status with the one-hot ``command`` (index into
     left/straight/right/unknown), forward trajectory, ~1/3 of the agents labelled."""
-    cam, lid, tgt = cfg.camera, cfg.lidar, cfg.target
-    poses = cfg.trajectory.num_poses
+    cam, lid, tgt = config.camera, config.lidar, config.target
+    poses = config.trajectory.num_poses
     speed = rng.uniform(0.0, 10.0)
-    t = np.arange(1, poses + 1) * cfg.trajectory.interval_s
+    t = np.arange(1, poses + 1) * config.trajectory.interval_s
     curvature = rng.uniform(-0.05, 0.05)
     heading = curvature * speed * t
     trajectory = np.stack([speed * t, 0.5 * curvature * (speed * t) ** 2, heading], axis=-1)
@@ -52,7 +52,7 @@ def random_entry(
 def write_random_cache(
     root: str | Path,
     split: str,
-    cfg: FeatureConfig,
+    config: FeatureConfig,
     num: int,
     seed: int = 0,
     commands: Sequence[int] | None = None,
@@ -66,17 +66,17 @@ def write_random_cache(
     if commands is not None and len(commands) != num:
         raise ValueError(f"{len(commands)} commands for {num} entries")
     rng = np.random.default_rng(seed)
-    folder = cache_dir(root, cfg)
+    folder = cache_dir(root, config)
     try:
         manifest = Manifest.load(folder)
     except Exception:
-        manifest = Manifest.create(cfg)
+        manifest = Manifest.create(config)
     record = SplitRecord(data_root=f"random:{seed}", scene_filter={}, complete=True)
     for i in range(num):
         token = f"{token_prefix}-{i:05d}"
         command = int(commands[i]) if commands is not None else int(rng.integers(0, 4))
         rel = entry_relpath(split, RANDOM_LOG, token)
-        write_entry(folder / rel, random_entry(cfg, rng, command))
+        write_entry(folder / rel, random_entry(config, rng, command))
         record.entries[token] = rel
     manifest.splits[split] = record
     manifest.save(folder)

@@ -48,17 +48,17 @@ class CacheError(RuntimeError):
     """A cache file or manifest is missing, corrupt or does not match the requested config."""
 
 
-def feature_config_key(cfg: FeatureConfig) -> str:
+def feature_config_key(config: FeatureConfig) -> str:
     """Stable 16-hex-digit key of a feature config (sorted JSON, sha256)."""
     payload = json.dumps(
-        {"format": CACHE_FORMAT_VERSION, "features": cfg.to_dict()}, sort_keys=True
+        {"format": CACHE_FORMAT_VERSION, "features": config.to_dict()}, sort_keys=True
     )
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
-def cache_dir(root: str | Path, cfg: FeatureConfig) -> Path:
-    """The folder holding the cache of ``cfg`` under ``root``."""
-    return Path(root) / feature_config_key(cfg)
+def cache_dir(root: str | Path, config: FeatureConfig) -> Path:
+    """The folder holding the cache of ``config`` under ``root``."""
+    return Path(root) / feature_config_key(config)
 
 
 def entry_relpath(split: str, log_name: str, token: str) -> str:
@@ -69,26 +69,26 @@ def entry_relpath(split: str, log_name: str, token: str) -> str:
     return f"{split}/{log_name}/{token}.npz"
 
 
-def expected_shapes(cfg: FeatureConfig) -> dict[str, tuple[int, ...]]:
-    """Shape of every entry array for ``cfg`` (the contract of artemis.core.features/targets)."""
-    cam, lid, tgt = cfg.camera, cfg.lidar, cfg.target
+def expected_shapes(config: FeatureConfig) -> dict[str, tuple[int, ...]]:
+    """Shape of every entry array for ``config`` (the contract of artemis.core.features/targets)."""
+    cam, lid, tgt = config.camera, config.lidar, config.target
     return {
         "camera": (3, cam.height, cam.width),
         "lidar": (lid.channels, lid.height, lid.width),
         "status": (8,),
-        "trajectory": (cfg.trajectory.num_poses, 3),
+        "trajectory": (config.trajectory.num_poses, 3),
         "agent_states": (tgt.num_agents, 5),
         "agent_labels": (tgt.num_agents,),
         "bev_semantic_map": (tgt.bev_height, tgt.bev_width),
     }
 
 
-def validate_entry(arrays: Mapping[str, np.ndarray], cfg: FeatureConfig, where: str) -> None:
-    """Raise :class:`CacheError` naming ``where`` if keys or shapes differ from ``cfg``'s."""
+def validate_entry(arrays: Mapping[str, np.ndarray], config: FeatureConfig, where: str) -> None:
+    """Raise :class:`CacheError` naming ``where`` if keys or shapes differ from ``config``'s."""
     missing = [k for k in ENTRY_KEYS if k not in arrays]
     if missing:
         raise CacheError(f"{where}: missing array(s) {missing}")
-    for key, shape in expected_shapes(cfg).items():
+    for key, shape in expected_shapes(config).items():
         got = tuple(np.shape(arrays[key]))
         if got != shape:
             raise CacheError(f"{where}: {key} has shape {got}, expected {shape}")
@@ -162,8 +162,8 @@ class Manifest:
     splits: dict[str, SplitRecord] = field(default_factory=dict)
 
     @classmethod
-    def create(cls, cfg: FeatureConfig) -> Manifest:
-        return cls(key=feature_config_key(cfg), feature_config=cfg.to_dict())
+    def create(cls, config: FeatureConfig) -> Manifest:
+        return cls(key=feature_config_key(config), feature_config=config.to_dict())
 
     @classmethod
     def load(cls, folder: str | Path) -> Manifest:

@@ -82,10 +82,18 @@ def load_initial_weights(model: nn.Module, config: ArtemisConfig, path: str | Pa
 class DataStream:
     """Endless batches of this rank's shard, epoch after epoch, with a resumable position."""
 
-    def __init__(self, dataset: Any, batch_size: int, ctx: DistContext, cfg: TrainConfig) -> None:
+    def __init__(
+        self, dataset: Any, batch_size: int, ctx: DistContext, train_config: TrainConfig
+    ) -> None:
         self.batch_size = batch_size
         self.loader, self.sampler = make_loader(
-            dataset, batch_size, ctx.rank, ctx.world_size, cfg.seed, True, cfg.num_workers
+            dataset,
+            batch_size,
+            ctx.rank,
+            ctx.world_size,
+            train_config.seed,
+            True,
+            train_config.num_workers,
         )
         self.epoch, self.batch = 0, 0
         self._iter: Iterator[Batch] | None = None
@@ -131,7 +139,7 @@ class Trainer:
     def __init__(
         self,
         config: ArtemisConfig,
-        cfg: TrainConfig,
+        train_config: TrainConfig,
         train_set: Any,
         run_dir: str | Path,
         ctx: DistContext,
@@ -139,20 +147,20 @@ class Trainer:
         resume: bool = False,
         hooks: Iterable[ValidationHook] = (),
     ) -> None:
-        self.config, self.cfg, self.ctx = config, cfg, ctx
+        self.config, self.train_config, self.ctx = config, train_config, ctx
         self.run_dir = Path(run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.hooks = list(hooks)
-        per_rank, rem = divmod(cfg.batch_size, ctx.world_size * cfg.grad_accum)
+        per_rank, rem = divmod(train_config.batch_size, ctx.world_size * train_config.grad_accum)
         if rem or per_rank == 0:
             raise ValueError(
-                f"batch size {cfg.batch_size} is not a multiple of world size {ctx.world_size} "
-                f"x grad_accum {cfg.grad_accum}"
+                f"batch size {train_config.batch_size} is not a multiple of world size {ctx.world_size} "
+                f"x grad_accum {train_config.grad_accum}"
             )
-        seed_everything(cfg.seed, cfg.deterministic)
+        seed_everything(train_config.seed, train_config.deterministic)
         model = build_model(config).to(ctx.device)
-        if cfg.init_from is not None and not resume:
-            load_initial_weights(model, config, cfg.init_from)
+        if train_config.init_from is not None and not resume:
+            load_initial_weights(model, config, train_config.init_from)
         model.train()
         self.model: nn.Module = model
         if ctx.distributed:
@@ -164,12 +172,18 @@ class Trainer:
         from artemis.model.losses import ArtemisLoss
 
         self.losses = {name: ArtemisLoss(config.loss, stage=name) for name in STAGES}
-        self.stream = DataStream(train_set, cfg.batch_size // ctx.world_size, ctx, cfg)
+        self.stream = DataStream(
+            train_set, train_config.batch_size // ctx.world_size, ctx, train_config
+        )
         self.val_loader = None
         if val_set is not None and ctx.is_main:
-            val_batch = max(1, min(len(val_set), cfg.batch_size // ctx.world_size))
+            val_batch = max(1, min(len(val_set), train_config.batch_size // ctx.world_size))
             self.val_loader, _ = make_loader(
-                val_set, val_batch, shuffle=False, drop_last=False, num_workers=cfg.num_workers
+                val_set,
+                val_batch,
+                shuffle=False,
+                drop_last=False,
+                num_workers=train_config.num_workers,
             )
         self.metrics = MetricsLog(self.run_dir) if ctx.is_main else None
         self.step = 0
@@ -179,16 +193,16 @@ class Trainer:
         if resume:
             self._resume()
         else:
-            torch.manual_seed(cfg.seed + 1 + ctx.rank)
+            torch.manual_seed(train_config.seed + 1 + ctx.rank)
         if ctx.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             config.save(self.run_dir / "config.json")
             (self.run_dir / "train_config.json").write_text(
-                json.dumps(cfg.to_dict(), indent=2) + "\n"
+                json.dumps(train_config.to_dict(), indent=2) + "\n"
             )
 
     def autocast(self) -> Any:
-        if self.ctx.device.type == "cuda" and self.cfg.bf16_autocast:
+        if self.ctx.device.type == "cuda" and self.train_config.bf16_autocast:
             return torch.autocast("cuda", dtype=torch.bfloat16)
         return nullcontext()
 
@@ -198,7 +212,7 @@ class Trainer:
 
     def _stage_for(self, step: int) -> tuple[str, int, int]:
         start = 0
-        for name, steps in self.cfg.stage_steps():
+        for name, steps in self.train_config.stage_steps():
             if step < start + steps:
                 return name, start, steps
             start += steps
@@ -206,9 +220,9 @@ class Trainer:
 
     def _enter_stage(self, step: int) -> StageState:
         name, start, steps = self._stage_for(step)
-        optimizer = build_optimizer(self.model, self.cfg)
+        optimizer = build_optimizer(self.model, self.train_config)
         self.stage = StageState(
-            name, start, steps, optimizer, build_scheduler(optimizer, steps, self.cfg)
+            name, start, steps, optimizer, build_scheduler(optimizer, steps, self.train_config)
         )
         return self.stage
 
@@ -219,7 +233,7 @@ class Trainer:
             raise ValueError(f"{path}: its model config differs from this run's; use a new --out")
         unwrap(self.model).load_state_dict(payload["model"])
         self.step = payload["step"]
-        if self.step < self.cfg.total_steps:
+        if self.step < self.train_config.total_steps:
             stage = self._enter_stage(self.step)
             if payload["stage"] == stage.name and payload["optimizer"] is not None:
                 stage.optimizer.load_state_dict(payload["optimizer"])
@@ -229,7 +243,7 @@ class Trainer:
         if self.ctx.rank < len(rng):
             restore_rng(rng[self.ctx.rank])
         else:
-            torch.manual_seed(self.cfg.seed + 1 + self.ctx.rank + self.step)
+            torch.manual_seed(self.train_config.seed + 1 + self.ctx.rank + self.step)
         if self.metrics is not None:
             self.metrics.truncate_after(self.step)
 
@@ -248,8 +262,8 @@ class Trainer:
                 stage=stage.name if stage else STAGES[-1],
                 data_position=self.stream.position(),
                 rng=rng,
-                seed=self.cfg.seed,
-                train_config=self.cfg.to_dict(),
+                seed=self.train_config.seed,
+                train_config=self.train_config.to_dict(),
             )
         if self.ctx.distributed:
             dist.barrier()
@@ -259,7 +273,7 @@ class Trainer:
         optimizer = stage.optimizer
         optimizer.zero_grad(set_to_none=True)
         batch = self._augment(batch)
-        micro = split_batch(batch, self.cfg.grad_accum)
+        micro = split_batch(batch, self.train_config.grad_accum)
         sums: dict[str, float] = {}
         for j, part in enumerate(micro):
             part = move_batch(part, self.ctx.device)
@@ -281,8 +295,10 @@ class Trainer:
                 name = f"loss/{key}"
                 sums[name] = sums.get(name, 0.0) + float(value) / len(micro)
         sums["lr"] = optimizer.param_groups[0]["lr"]
-        if self.cfg.grad_clip_norm > 0:
-            norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.grad_clip_norm)
+        if self.train_config.grad_clip_norm > 0:
+            norm = torch.nn.utils.clip_grad_norm_(
+                self.model.parameters(), self.train_config.grad_clip_norm
+            )
             sums["grad_norm"] = float(norm)
         optimizer.step()
         stage.scheduler.step()
@@ -290,11 +306,11 @@ class Trainer:
 
     def _augment(self, batch: Batch) -> Batch:
         """The training-only input augmentation of one batch (see ``augment``)."""
-        if self.cfg.acceleration_dropout == 0.0:
+        if self.train_config.acceleration_dropout == 0.0:
             return batch
-        generator = step_generator(self.cfg.seed, self.step, self.ctx.rank)
+        generator = step_generator(self.train_config.seed, self.step, self.ctx.rank)
         status = drop_ego_acceleration(
-            batch["features"]["status"], self.cfg.acceleration_dropout, generator
+            batch["features"]["status"], self.train_config.acceleration_dropout, generator
         )
         return {**batch, "features": {**batch["features"], "status": status}}
 
@@ -312,7 +328,7 @@ class Trainer:
             self.val_loader,
             self.ctx.device,
             self.autocast,
-            self.cfg.val_max_batches,
+            self.train_config.val_max_batches,
             self.hooks,
         )
         stage = self.stage.name if self.stage else STAGES[-1]
@@ -322,7 +338,7 @@ class Trainer:
 
     def run(self, on_step: Callable[[Trainer], None] | None = None) -> dict[str, Any]:
         """Train until the last step or a stop request; returns a summary."""
-        total = self.cfg.total_steps
+        total = self.train_config.total_steps
         bar = self._progress_bar(total)
         last_val: dict[str, float] | None = None
         interrupted = False
@@ -340,10 +356,10 @@ class Trainer:
                 if on_step is not None:
                     on_step(self)
                 stage_done = self.step == stage.end
-                every = self.cfg.val_every
+                every = self.train_config.val_every
                 if stage_done or (every and self.step % every == 0):
                     last_val = self.run_validation() or last_val
-                ck_every = self.cfg.checkpoint_every
+                ck_every = self.train_config.checkpoint_every
                 if stage_done or (ck_every and self.step % ck_every == 0):
                     self.save()
                 if stage_done:
@@ -361,7 +377,7 @@ class Trainer:
         return {"step": self.step, "interrupted": interrupted, "val": last_val}
 
     def _progress_bar(self, total: int) -> Any:
-        if not (self.ctx.is_main and self.cfg.progress):
+        if not (self.ctx.is_main and self.train_config.progress):
             return None
         from tqdm import tqdm
 
@@ -379,7 +395,7 @@ class Trainer:
                 "kind": "train",
                 "step": self.step,
                 "stage": stage.name,
-                "samples_per_s": self.cfg.batch_size / max(elapsed, 1e-9),
+                "samples_per_s": self.train_config.batch_size / max(elapsed, 1e-9),
                 "time": time.time(),
                 **losses,
             }

@@ -36,18 +36,18 @@ class PDMSHook:
         split: str,
         cache_dir: str | Path,
         scene_filter: SceneFilter,
-        cfg: ScoringConfig | None = None,
+        config: ScoringConfig | None = None,
         max_tokens: int | None = None,
         workers: int = 1,
         progress: bool = True,
     ) -> None:
-        self.cfg = cfg or ScoringConfig()
+        self.config = config or ScoringConfig()
         tasks = select_tokens(Path(data_root), split, scene_filter, max_tokens)
         build_caches(
             Path(data_root),
             split,
             Path(cache_dir),
-            self.cfg,
+            self.config,
             scene_filter,
             tokens=[t for _, t in tasks],
             workers=workers,
@@ -74,12 +74,12 @@ class PDMSHook:
             if isinstance(poses, Tensor):
                 poses = poses.detach().cpu().double().numpy()
             try:
-                row.update(score_trajectory(cache, np.asarray(poses, np.float64), self.cfg))
+                row.update(score_trajectory(cache, np.asarray(poses, np.float64), self.config))
                 row.update(valid=True, start_time_s=cache.start_time_s)
             except ValueError as exc:  # e.g. non-finite poses: reported, not fatal
                 row.update(valid=False, error=f"{type(exc).__name__}: {exc}")
             rows.append(row)
-        finalize_rows([r for r in rows if r["valid"]], self.cfg)
+        finalize_rows([r for r in rows if r["valid"]], self.config)
         return rows
 
     def __call__(self, trajectories: Mapping[str, Any]) -> dict[str, float]:

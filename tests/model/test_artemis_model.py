@@ -10,7 +10,7 @@ import torch
 
 from artemis.model.artemis_model import ArtemisModel, parameter_counts
 from artemis.model.config import ArtemisConfig, demo_config, paper_config
-from artemis.model.forward import main as forward_main
+from artemis.model.forward_cli import main as forward_main
 from artemis.model.losses import ArtemisLoss
 from artemis.model.moe import forced_route_mask
 

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.geometry import HEADING, STATE_SIZE, VX, X, Y, ego_coords, to_local
 from artemis.world.scoring.map_view import (
     LAYER_CARPARK,
     LAYER_INTERSECTION,
@@ -26,6 +25,7 @@ from artemis.world.scoring.map_view import (
     DrivableMap,
 )
 from artemis.world.scoring.simulation import simulate
+from artemis.world.scoring.states import HEADING, STATE_SIZE, VX, X, Y, ego_coords, to_local
 from artemis.world.scoring.trajectory import reference_states
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.ego import plan_ego

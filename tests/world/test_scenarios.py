@@ -32,7 +32,7 @@ from artemis.world.synthetic.generate import (
     tile_spec,
 )
 from artemis.world.synthetic.roads import STOP_YIELD
-from artemis.world.synthetic.scenario import label_log
+from artemis.world.synthetic.scenario_labels import label_log
 from artemis.world.synthetic.simulate import simulate_log
 
 SPLIT = "labels"

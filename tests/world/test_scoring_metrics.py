@@ -16,7 +16,6 @@ import shapely
 
 from artemis.world.scoring.comfort import comfort_checks, two_frame_extended_comfort
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.geometry import AX, HEADING, STATE_SIZE, VX, X, Y, box_polygon
 from artemis.world.scoring.map_view import LAYER_LANE, LAYER_ROADBLOCK, DrivableMap
 from artemis.world.scoring.metric_cache import MetricCache
 from artemis.world.scoring.metrics import PDMScorer, ScoreContext
@@ -28,6 +27,7 @@ from artemis.world.scoring.observation import (
     TrackedObject,
 )
 from artemis.world.scoring.pdm_score import score_trajectory
+from artemis.world.scoring.states import AX, HEADING, STATE_SIZE, VX, X, Y, box_polygon
 
 CFG = ScoringConfig()
 T = np.arange(41) * 0.1

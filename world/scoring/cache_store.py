@@ -67,22 +67,22 @@ def load_cache(path: Path) -> MetricCache:
     return cache
 
 
-def _fingerprint(cfg: ScoringConfig, scene_filter: SceneFilter) -> dict[str, Any]:
+def _fingerprint(config: ScoringConfig, scene_filter: SceneFilter) -> dict[str, Any]:
     filt = dataclasses.asdict(scene_filter)
     for key in ("log_names", "tokens", "max_scenes"):  # selection, not content
         filt.pop(key, None)
     fingerprint = {
         "format_version": CACHE_FORMAT_VERSION,
-        "scoring": dataclasses.asdict(cfg),
+        "scoring": dataclasses.asdict(config),
         "scene_filter": filt,
     }
     return json.loads(json.dumps(fingerprint))
 
 
-def prepare_root(root: Path, cfg: ScoringConfig, scene_filter: SceneFilter) -> None:
+def prepare_root(root: Path, config: ScoringConfig, scene_filter: SceneFilter) -> None:
     """Create ``root`` or check that it was built with the same config."""
     meta = Path(root) / METADATA / CONFIG_FILE
-    want = _fingerprint(cfg, scene_filter)
+    want = _fingerprint(config, scene_filter)
     if meta.is_file():
         have = json.loads(meta.read_text())
         if have != want:
@@ -141,14 +141,14 @@ class ScenePool:
 
 
 def get_or_build(
-    pool: ScenePool, log_name: str, token: str, cfg: ScoringConfig, root: Path | None
+    pool: ScenePool, log_name: str, token: str, config: ScoringConfig, root: Path | None
 ) -> MetricCache:
     """The cache of ``token``: loaded from ``root`` when present, else built (and saved there)."""
     if root is not None:
         path = cache_path(root, log_name, token)
         if path.is_file():
             return load_cache(path)
-    cache = build_metric_cache(pool.scene(log_name, token), cfg)
+    cache = build_metric_cache(pool.scene(log_name, token), config)
     if root is not None:
         save_cache(cache_path(root, log_name, token), cache)
     return cache
@@ -157,13 +157,13 @@ def get_or_build(
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(data_root: Path, split: str, scene_filter: SceneFilter, cfg, root) -> None:
-    _WORKER.update(pool=ScenePool(data_root, split, scene_filter), cfg=cfg, root=root)
+def _init_worker(data_root: Path, split: str, scene_filter: SceneFilter, config, root) -> None:
+    _WORKER.update(pool=ScenePool(data_root, split, scene_filter), config=config, root=root)
 
 
 def _build_one(task: tuple[str, str]) -> tuple[str, str]:
     log_name, token = task
-    get_or_build(_WORKER["pool"], log_name, token, _WORKER["cfg"], _WORKER["root"])
+    get_or_build(_WORKER["pool"], log_name, token, _WORKER["config"], _WORKER["root"])
     return token, log_name
 
 
@@ -171,7 +171,7 @@ def build_caches(
     data_root: Path,
     split: str,
     root: Path,
-    cfg: ScoringConfig,
+    config: ScoringConfig,
     scene_filter: SceneFilter,
     tokens: Sequence[str] | None = None,
     workers: int = 1,
@@ -181,7 +181,7 @@ def build_caches(
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     root = Path(root)
-    prepare_root(root, cfg, scene_filter)
+    prepare_root(root, config, scene_filter)
     loader = SceneLoader(data_root, split, scene_filter)
     wanted = loader.tokens if tokens is None else list(tokens)
     unknown = [t for t in wanted if t not in set(loader.tokens)]
@@ -192,7 +192,7 @@ def build_caches(
         ((logs[t], t) for t in wanted if not cache_path(root, logs[t], t).is_file()),
     )
     bar = tqdm(total=len(todo), desc="metric cache", unit="token", disable=not progress)
-    init = (Path(data_root), split, scene_filter, cfg, root)
+    init = (Path(data_root), split, scene_filter, config, root)
     try:
         if workers == 1 or len(todo) <= 1:
             _init_worker(*init)

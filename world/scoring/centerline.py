@@ -8,12 +8,12 @@ import numpy as np
 import shapely
 
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.geometry import HEADING, X, Y, box_polygon, normalize_angle
 from artemis.world.scoring.map_view import DrivableMap, LaneEdge
+from artemis.world.scoring.states import HEADING, X, Y, box_polygon, normalize_angle
 
 
 def starting_lane(
-    state: np.ndarray, route: dict[str, LaneEdge], dmap: DrivableMap, cfg: ScoringConfig
+    state: np.ndarray, route: dict[str, LaneEdge], dmap: DrivableMap, config: ScoringConfig
 ) -> LaneEdge:
     """The on-route lane holding the rear axle with the closest heading, else the nearest one."""
     point = shapely.Point(state[X], state[Y])
@@ -27,11 +27,11 @@ def starting_lane(
             )
     if candidates:
         return min(candidates, key=lambda c: c[0])[1]
-    center = state[[X, Y]] + cfg.vehicle.rear_axle_to_center * np.array(
+    center = state[[X, Y]] + config.vehicle.rear_axle_to_center * np.array(
         [np.cos(state[HEADING]), np.sin(state[HEADING])]
     )
     footprint = box_polygon(
-        center[0], center[1], state[HEADING], cfg.vehicle.length, cfg.vehicle.width
+        center[0], center[1], state[HEADING], config.vehicle.length, config.vehicle.width
     )
     best, best_d = None, np.inf
     for lane in route.values():

@@ -83,20 +83,23 @@ def select_tokens(
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(data_root, split, scene_filter, cfg, cache_dir, planner) -> None:
+def _init_worker(data_root, split, scene_filter, config, cache_dir, planner) -> None:
     _WORKER.update(
-        pool=ScenePool(data_root, split, scene_filter), cfg=cfg, root=cache_dir, planner=planner
+        pool=ScenePool(data_root, split, scene_filter),
+        config=config,
+        root=cache_dir,
+        planner=planner,
     )
 
 
 def _score_one(task: tuple[str, str]) -> dict[str, Any]:
     log_name, token = task
-    cfg, pool = _WORKER["cfg"], _WORKER["pool"]
+    config, pool = _WORKER["config"], _WORKER["pool"]
     row: dict[str, Any] = {"token": token, "log_name": log_name}
     try:
-        cache = get_or_build(pool, log_name, token, cfg, _WORKER["root"])
+        cache = get_or_build(pool, log_name, token, config, _WORKER["root"])
         poses = _WORKER["planner"].plan(pool.scene(log_name, token), cache)
-        row.update(score_trajectory(cache, poses, cfg))
+        row.update(score_trajectory(cache, poses, config))
         row["trajectory"] = np.asarray(poses, dtype=np.float64).tolist()
         row.update(valid=True, start_time_s=cache.start_time_s)
     except Exception as exc:  # one bad token must not stop the run; it is reported
@@ -110,7 +113,7 @@ def score_tokens(
     split: str,
     planner: Planner,
     tasks: Sequence[tuple[str, str]],
-    cfg: ScoringConfig,
+    config: ScoringConfig,
     scene_filter: SceneFilter = NAVTEST_FILTER,
     cache_dir: Path | None = None,
     workers: int = 1,
@@ -120,8 +123,8 @@ def score_tokens(
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     if cache_dir is not None:
-        prepare_root(Path(cache_dir), cfg, scene_filter)
-    init = (Path(data_root), split, scene_filter, cfg, cache_dir, planner)
+        prepare_root(Path(cache_dir), config, scene_filter)
+    init = (Path(data_root), split, scene_filter, config, cache_dir, planner)
     ordered = sorted(tasks)
     bar = tqdm(
         total=len(ordered), desc=f"scoring {planner.name}", unit="token", disable=not progress
@@ -143,7 +146,7 @@ def score_tokens(
     if cache_dir is not None:
         write_index(Path(cache_dir), {t: log for log, t in tasks})
     valid = [r for r in rows if r["valid"]]
-    finalize_rows(valid, cfg)
+    finalize_rows(valid, config)
     order = {t: i for i, (_, t) in enumerate(tasks)}
     return sorted(rows, key=lambda r: order[r["token"]])
 
@@ -237,7 +240,7 @@ def evaluate(
     split: str,
     planner: Planner,
     out_dir: Path | None = None,
-    cfg: ScoringConfig | None = None,
+    config: ScoringConfig | None = None,
     scene_filter: SceneFilter = NAVTEST_FILTER,
     cache_dir: Path | None = None,
     workers: int = 1,
@@ -246,13 +249,13 @@ def evaluate(
     progress: bool = True,
 ) -> EvalResult:
     """Score ``planner`` on ``split`` (or on ``tasks``), write the files when ``out_dir`` is set."""
-    cfg = cfg or ScoringConfig()
+    config = config or ScoringConfig()
     if tasks is None:
         tasks = select_tokens(data_root, split, scene_filter, max_tokens)
     check = getattr(planner, "check_tokens", None)
     extra = check([t for _, t in tasks]) if check is not None else []
     rows = score_tokens(
-        data_root, split, planner, tasks, cfg, scene_filter, cache_dir, workers, progress
+        data_root, split, planner, tasks, config, scene_filter, cache_dir, workers, progress
     )
     summary = summarize(rows)
     summary["tokens_not_in_split"] = extra

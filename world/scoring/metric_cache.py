@@ -16,13 +16,13 @@ import numpy as np
 from artemis.world.navsim.scene import Scene
 from artemis.world.scoring.centerline import centerline_lanes, starting_lane
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.geometry import HEADING, STATE_SIZE, X, Y, principal_value
 from artemis.world.scoring.map_view import DrivableMap, map_view
 from artemis.world.scoring.metrics import MULTIPLICATIVE, PDMScorer, ScoreContext
 from artemis.world.scoring.observation import Path
 from artemis.world.scoring.pdm_closed import pdm_closed_trajectory
 from artemis.world.scoring.scene_view import ego_state, frame_time_s
 from artemis.world.scoring.simulation import simulate
+from artemis.world.scoring.states import HEADING, STATE_SIZE, X, Y, principal_value
 from artemis.world.scoring.traffic import forecast_observation, replay_observation
 from artemis.world.scoring.trajectory import reference_states
 
@@ -50,14 +50,14 @@ class MetricCache:
     human_metrics: dict[str, float] | None = None  # filled on first scoring (planner-free)
 
 
-def history_states(scene: Scene, cfg: ScoringConfig) -> np.ndarray:
+def history_states(scene: Scene, config: ScoringConfig) -> np.ndarray:
     """Human past at 10 Hz from -1.5 s up to (excluding) t0, last sample dropped (as HC uses it)."""
     current = scene.current_index
     t0 = frame_time_s(scene, current)
     times = np.array([frame_time_s(scene, i) - t0 for i in range(current + 1)])
     states = np.stack([ego_state(scene, i) for i in range(current + 1)])
-    dt = cfg.simulation.interval_length
-    start = max(-cfg.history_horizon_s, times[0])
+    dt = config.simulation.interval_length
+    start = max(-config.history_horizon_s, times[0])
     query = (np.arange(round(start * 1e6), 0, round(dt * 1e6)) * 1e-6)[:-1]
     query = np.clip(query, times[0], times[-1])
     out = np.zeros((len(query), STATE_SIZE))
@@ -68,41 +68,54 @@ def history_states(scene: Scene, cfg: ScoringConfig) -> np.ndarray:
     return out
 
 
-def build_metric_cache(scene: Scene, cfg: ScoringConfig, with_human: bool = True) -> MetricCache:
+def pdm_closed_plan(
+    scene: Scene, initial: np.ndarray, config: ScoringConfig
+) -> tuple[np.ndarray, Path, dict, DrivableMap]:
+    """PDM-Closed from ``initial`` [11] on the scene's map, route and current agents: its
+    [trajectory_poses + 1, 3] global poses at 10 Hz, and the centerline, route lanes and
+    drivable map it planned on. Needs only the current frame (the closed loop asks it live)."""
+    view = map_view(scene.map_api)
+    block_ids = [str(b) for b in scene.route_roadblock_ids]
+    route = view.route_lanes(block_ids)
+    dmap = DrivableMap.around(view, initial[[X, Y]], config.pdm_closed.map_radius)
+    start = starting_lane(initial, route, dmap, config)
+    lanes = centerline_lanes(start, route, block_ids, config.pdm_closed.search_depth)
+    centerline = Path(np.concatenate([lane.baseline for lane in lanes], axis=0))
+    planner_ctx = ScoreContext(
+        forecast_observation(scene, initial, config), centerline, list(route), dmap
+    )
+    pdm = pdm_closed_trajectory(initial, centerline, start.speed_limit, planner_ctx, config)
+    return pdm, centerline, route, dmap
+
+
+def build_metric_cache(scene: Scene, config: ScoringConfig, with_human: bool = True) -> MetricCache:
     """Metric cache of one scene; it needs ``trajectory_poses`` future frames and enough for
     the PDMS v1.1 observation (``pdms_observation_horizon_s``).
 
     ``with_human`` also scores the GT trajectory once, for the human filter.
     """
     needed = max(
-        cfg.trajectory_poses, math.ceil(cfg.pdms_observation_horizon_s / cfg.trajectory_interval)
+        config.trajectory_poses,
+        math.ceil(config.pdms_observation_horizon_s / config.trajectory_interval),
     )
     if scene.num_future_frames < needed:
         raise ValueError(
             f"scene {scene.token}: scoring needs {needed} future frames (trajectory "
-            f"{cfg.trajectory_poses}, PDMS observation {cfg.pdms_observation_horizon_s} s), "
+            f"{config.trajectory_poses}, PDMS observation {config.pdms_observation_horizon_s} s), "
             f"the window has {scene.num_future_frames}"
         )
     current = scene.current_index
     initial = ego_state(scene, current)
-    view = map_view(scene.map_api)
-    block_ids = [str(b) for b in scene.route_roadblock_ids]
-    route = view.route_lanes(block_ids)
-    dmap = DrivableMap.around(view, initial[[X, Y]], cfg.pdm_closed.map_radius)
-    start = starting_lane(initial, route, dmap, cfg)
-    lanes = centerline_lanes(start, route, block_ids, cfg.pdm_closed.search_depth)
-    centerline = Path(np.concatenate([lane.baseline for lane in lanes], axis=0))
-    planner_ctx = ScoreContext(
-        forecast_observation(scene, initial, cfg), centerline, list(route), dmap
-    )
-    pdm = pdm_closed_trajectory(initial, centerline, start.speed_limit, planner_ctx, cfg)
+    pdm, centerline, route, dmap = pdm_closed_plan(scene, initial, config)
     ctx = ScoreContext(
-        replay_observation(scene, initial, cfg),
+        replay_observation(scene, initial, config),
         centerline,
         list(route),
         dmap,
-        history_states=history_states(scene, cfg),
-        pdms_observation=replay_observation(scene, initial, cfg, cfg.pdms_observation_horizon_s),
+        history_states=history_states(scene, config),
+        pdms_observation=replay_observation(
+            scene, initial, config, config.pdms_observation_horizon_s
+        ),
     )
     cache = MetricCache(
         token=scene.token,
@@ -110,24 +123,24 @@ def build_metric_cache(scene: Scene, cfg: ScoringConfig, with_human: bool = True
         start_time_s=frame_time_s(scene, current),
         initial_state=initial,
         pdm_poses=pdm,
-        human_future=scene.ego_future_trajectory(cfg.trajectory_poses),
+        human_future=scene.ego_future_trajectory(config.trajectory_poses),
         context=ctx,
     )
     if with_human:
-        human_metrics(cache, cfg)
+        human_metrics(cache, config)
     return cache
 
 
-def human_metrics(cache: MetricCache, cfg: ScoringConfig) -> dict[str, float]:
+def human_metrics(cache: MetricCache, config: ScoringConfig) -> dict[str, float]:
     """The human (GT) trajectory's filtered sub-metrics, computed once per cache.
 
     Scored alone, without history or the v1.1 observation (only v2 sub-metrics are filtered), as
     the devkit does (its HC is 1 and its EP never 0).
     """
     if cache.human_metrics is None:
-        ref = reference_states(cache.initial_state, cache.human_future, cfg)
-        states = simulate(ref[None], cache.initial_state, cfg.simulation, cfg.vehicle)
+        ref = reference_states(cache.initial_state, cache.human_future, config)
+        states = simulate(ref[None], cache.initial_state, config.simulation, config.vehicle)
         ctx = dataclasses.replace(cache.context.without_history(), pdms_observation=None)
-        scores = PDMScorer(cfg).score(states, ctx)
+        scores = PDMScorer(config).score(states, ctx)
         cache.human_metrics = {k: float(scores[k][0]) for k in FILTERED}
     return cache.human_metrics

@@ -16,7 +16,15 @@ import shapely
 
 from artemis.world.scoring.comfort import is_comfortable
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.geometry import (
+from artemis.world.scoring.map_view import (
+    LAYER_CARPARK,
+    LAYER_INTERSECTION,
+    LAYER_LANE,
+    LAYER_ROADBLOCK,
+    DrivableMap,
+)
+from artemis.world.scoring.observation import RED_LIGHT, Observation, Path
+from artemis.world.scoring.states import (
     CENTER,
     FRONT_LEFT,
     HEADING,
@@ -28,14 +36,6 @@ from artemis.world.scoring.geometry import (
     ego_coords,
     relative_angle,
 )
-from artemis.world.scoring.map_view import (
-    LAYER_CARPARK,
-    LAYER_INTERSECTION,
-    LAYER_LANE,
-    LAYER_ROADBLOCK,
-    DrivableMap,
-)
-from artemis.world.scoring.observation import RED_LIGHT, Observation, Path
 
 MULTIPLICATIVE = (
     "no_at_fault_collisions",
@@ -64,14 +64,14 @@ class ScoreContext:
 class PDMScorer:
     """Computes NC, DAC, DDC, TLC, EP, TTC, LK, HC (and comfort C) for a batch."""
 
-    def __init__(self, cfg: ScoringConfig):
-        self.cfg = cfg
+    def __init__(self, config: ScoringConfig):
+        self.config = config
 
     def score(self, states: np.ndarray, ctx: ScoreContext) -> dict[str, np.ndarray]:
         """Return every sub-metric [P], the raw progress and the PDM score (EC excluded)."""
         self._states, self._ctx = states, ctx
         self._n = states.shape[0]
-        self._coords = ego_coords(states, self.cfg.vehicle)
+        self._coords = ego_coords(states, self.config.vehicle)
         self._polygons = coords_to_polygons(self._coords)
         self._areas()
         out: dict[str, np.ndarray] = {}
@@ -88,13 +88,13 @@ class PDMScorer:
             )
         out["lane_keeping"] = self._lane_keeping()
         out["history_comfort"] = self._history_comfort()
-        dt = self.cfg.simulation.interval_length
-        out["comfort"] = is_comfortable(states, dt, self.cfg.pdms_comfort, self.cfg.vehicle)
+        dt = self.config.simulation.interval_length
+        out["comfort"] = is_comfortable(states, dt, self.config.pdms_comfort, self.config.vehicle)
         multi = np.prod([out[k] for k in MULTIPLICATIVE], axis=0)
-        out["ego_progress"] = normalized_progress(out["progress_raw"], multi, self.cfg)
+        out["ego_progress"] = normalized_progress(out["progress_raw"], multi, self.config)
         v1_multi = out["no_at_fault_collisions"] * out["drivable_area_compliance"]
-        out["ego_progress_v1"] = normalized_progress_v1(out["progress_raw"], v1_multi, self.cfg)
-        w = self.cfg.metrics.epdms_weights
+        out["ego_progress_v1"] = normalized_progress_v1(out["progress_raw"], v1_multi, self.config)
+        w = self.config.metrics.epdms_weights
         weighted = (
             w[0] * out["ego_progress"]
             + w[1] * out["time_to_collision_within_bound"]
@@ -124,14 +124,14 @@ class PDMScorer:
         state = self._states[p, t]
         obj = obs.objects[token]
         poly = obs[t][token]
-        if np.hypot(state[VX], state[VY]) <= self.cfg.metrics.collision_stopped_speed:
+        if np.hypot(state[VX], state[VY]) <= self.config.metrics.collision_stopped_speed:
             return False
-        stopped = (not obj.is_agent) or obj.speed <= self.cfg.metrics.collision_stopped_speed
+        stopped = (not obj.is_agent) or obj.speed <= self.config.metrics.collision_stopped_speed
         if stopped:
             return True
         centroid = np.array(poly.centroid.coords[0])
         if relative_angle(state[[X, Y, HEADING]], centroid) > np.deg2rad(
-            self.cfg.metrics.behind_angle_deg
+            self.config.metrics.behind_angle_deg
         ):
             return False
         ring = self._polygons[p, t].exterior.coords
@@ -153,7 +153,7 @@ class PDMScorer:
                     value = (
                         0.0
                         if obs.objects[token].is_agent
-                        else self.cfg.metrics.static_collision_score
+                        else self.config.metrics.static_collision_score
                     )
                     scores[p] = min(scores[p], value)
                 else:
@@ -171,7 +171,7 @@ class PDMScorer:
         return scores
 
     def _driving_direction(self) -> np.ndarray:
-        m = self.cfg.metrics
+        m = self.config.metrics
         centers = self._coords[:, :, CENTER]
         step = np.zeros(centers.shape[:2])
         step[:, 1:] = np.linalg.norm(np.diff(centers, axis=1), axis=-1)
@@ -183,7 +183,7 @@ class PDMScorer:
                     if mask[p, t] and dmap.in_layer(centers[p, t], LAYER_INTERSECTION):
                         mask[p, t] = False
         step[~mask] = 0.0
-        horizon = int(m.driving_direction_horizon_s / self.cfg.simulation.interval_length)
+        horizon = int(m.driving_direction_horizon_s / self.config.simulation.interval_length)
         windows = np.stack(
             [step[:, max(0, t - horizon) : t + 1].sum(-1) for t in range(step.shape[1])], axis=-1
         ).max(-1)
@@ -200,7 +200,7 @@ class PDMScorer:
         return np.clip(end - start, 0.0, None)
 
     def _ttc_offsets(self) -> np.ndarray:
-        m = self.cfg.metrics
+        m = self.config.metrics
         return np.arange(0, int(m.ttc_horizon_s * 10), m.ttc_step)
 
     def _ttc(self, obs: Observation, last: int) -> np.ndarray:
@@ -209,8 +209,8 @@ class PDMScorer:
         v2 stops at the last step whose projections stay inside the 4 s simulation (31); v1.1
         checks every step (40) against its 5 s observation.
         """
-        m = self.cfg.metrics
-        dt = self.cfg.simulation.interval_length
+        m = self.config.metrics
+        dt = self.config.simulation.interval_length
         offsets = self._ttc_offsets()
         needed = last + int(offsets.max()) + 1
         if len(obs) < needed:
@@ -257,8 +257,8 @@ class PDMScorer:
         return scores
 
     def _lane_keeping(self) -> np.ndarray:
-        m = self.cfg.metrics
-        needed = int(np.ceil(m.lane_keeping_window_s / self.cfg.simulation.interval_length))
+        m = self.config.metrics
+        needed = int(np.ceil(m.lane_keeping_window_s / self.config.simulation.interval_length))
         line = self._ctx.centerline.linestring
         dmap = self._ctx.drivable_map
         scores = np.ones(self._n)
@@ -283,26 +283,26 @@ class PDMScorer:
         if history is None:
             return np.ones(self._n)
         padded = np.concatenate([np.repeat(history[None], self._n, axis=0), self._states], axis=1)
-        dt = self.cfg.simulation.interval_length
-        return is_comfortable(padded, dt, self.cfg.comfort, self.cfg.vehicle)
+        dt = self.config.simulation.interval_length
+        return is_comfortable(padded, dt, self.config.comfort, self.config.vehicle)
 
 
 def normalized_progress(
-    raw: np.ndarray, multiplicative: np.ndarray, cfg: ScoringConfig
+    raw: np.ndarray, multiplicative: np.ndarray, config: ScoringConfig
 ) -> np.ndarray:
     """EP (v2 HEAD): raw / max(raw * multiplicative), clipped to [0, 1]; 1 when that max <= 5 m."""
     best = float(np.max(raw * multiplicative))
-    if best > cfg.metrics.progress_distance_threshold:
+    if best > config.metrics.progress_distance_threshold:
         return np.clip(raw / best, 0.0, 1.0)
     return np.ones_like(raw)
 
 
 def normalized_progress_v1(
-    raw: np.ndarray, multiplicative: np.ndarray, cfg: ScoringConfig
+    raw: np.ndarray, multiplicative: np.ndarray, config: ScoringConfig
 ) -> np.ndarray:
     """EP (v1.1): raw·m / max(raw·m) when that max > 5 m, else 1; 0 wherever m (NC·DAC) is 0."""
     weighted = raw * multiplicative
     best = float(np.max(weighted))
-    if best > cfg.metrics.progress_distance_threshold:
+    if best > config.metrics.progress_distance_threshold:
         return weighted / best
     return np.where(multiplicative == 0.0, 0.0, 1.0)

@@ -10,7 +10,7 @@ import shapely.ops
 from scipy.interpolate import interp1d
 from shapely import STRtree
 
-from artemis.world.scoring.geometry import normalize_angle
+from artemis.world.scoring.states import normalize_angle
 
 AGENT_TYPES = frozenset({"vehicle", "pedestrian", "bicycle"})
 RED_LIGHT = "red_light"

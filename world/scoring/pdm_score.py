@@ -27,22 +27,22 @@ PDMS_SOURCES = {
 PDMS_COLUMNS = tuple(PDMS_SOURCES)
 
 
-def score_trajectory(cache: MetricCache, local_poses: Any, cfg: ScoringConfig) -> dict[str, Any]:
+def score_trajectory(cache: MetricCache, local_poses: Any, config: ScoringConfig) -> dict[str, Any]:
     """EPDMS sub-metrics (human filter applied) and PDMS v1.1 ones of one [8, 3] trajectory."""
-    local_poses = check_poses(local_poses, cfg, f"token {cache.token}")
-    sim_cfg = cfg.simulation
+    local_poses = check_poses(local_poses, config, f"token {cache.token}")
+    sim_cfg = config.simulation
     pdm_ref = poses_to_states(cache.pdm_poses[: sim_cfg.num_poses + 1])
-    agent_ref = reference_states(cache.initial_state, local_poses, cfg)
-    states = simulate(np.stack([pdm_ref, agent_ref]), cache.initial_state, sim_cfg, cfg.vehicle)
+    agent_ref = reference_states(cache.initial_state, local_poses, config)
+    states = simulate(np.stack([pdm_ref, agent_ref]), cache.initial_state, sim_cfg, config.vehicle)
     if cache.context.pdms_observation is None:
         raise ValueError(
             f"token {cache.token}: metric cache has no PDMS v1.1 observation (built by an older "
             "scorer); rebuild it"
         )
-    raw = PDMScorer(cfg).score(states, cache.context)
+    raw = PDMScorer(config).score(states, cache.context)
     result: dict[str, Any] = {k: float(raw[k][1]) for k in FILTERED}
-    if cfg.metrics.human_penalty_filter:
-        for key, value in human_metrics(cache, cfg).items():
+    if config.metrics.human_penalty_filter:
+        for key, value in human_metrics(cache, config).items():
             if value == 0.0:
                 result[key] = 1.0
     for column, source in PDMS_SOURCES.items():
@@ -51,9 +51,9 @@ def score_trajectory(cache: MetricCache, local_poses: Any, cfg: ScoringConfig) -
     return result
 
 
-def pdms(row: dict[str, float], cfg: ScoringConfig) -> float:
+def pdms(row: dict[str, float], config: ScoringConfig) -> float:
     """PDMS v1.1: NC·DAC·(5·TTC + 5·EP + 2·C)/12 from the ``pdms_*`` columns."""
-    w = cfg.metrics.pdms_weights
+    w = config.metrics.pdms_weights
     return (
         row["pdms_no_at_fault_collisions"]
         * row["pdms_drivable_area_compliance"]
@@ -66,9 +66,9 @@ def pdms(row: dict[str, float], cfg: ScoringConfig) -> float:
     )
 
 
-def epdms(row: dict[str, float], cfg: ScoringConfig) -> float:
+def epdms(row: dict[str, float], config: ScoringConfig) -> float:
     """EPDMS v2: NC·DAC·DDC·TLC·(5·TTC + 5·EP + 2·LK + 2·HC + 2·EC)/16; EC dropped when NaN (/14)."""
-    w = cfg.metrics.epdms_weights
+    w = config.metrics.epdms_weights
     terms = [
         row["ego_progress"],
         row["time_to_collision_within_bound"],
@@ -85,36 +85,36 @@ def epdms(row: dict[str, float], cfg: ScoringConfig) -> float:
     return multi * num / den
 
 
-def extended_comfort(rows: list[dict[str, Any]], cfg: ScoringConfig) -> dict[str, float]:
+def extended_comfort(rows: list[dict[str, Any]], config: ScoringConfig) -> dict[str, float]:
     """EC per token: against the previous scene of the same log starting <= 0.55 s earlier."""
     out: dict[str, float] = {}
     by_log: dict[str, list[dict[str, Any]]] = {}
     for row in rows:
         by_log.setdefault(row["log_name"], []).append(row)
-    dt = cfg.simulation.interval_length
+    dt = config.simulation.interval_length
     for group in by_log.values():
         group = sorted(group, key=lambda r: r["start_time_s"])
         for prev, cur in itertools.pairwise(group):
             gap = cur["start_time_s"] - prev["start_time_s"]
-            if abs(gap) <= cfg.metrics.ec_max_gap_s and gap > 0:
+            if abs(gap) <= config.metrics.ec_max_gap_s and gap > 0:
                 out[cur["token"]] = two_frame_extended_comfort(
                     cur["simulated_states"],
                     prev["simulated_states"],
                     round(gap / dt),
                     dt,
-                    cfg.comfort,
-                    cfg.vehicle,
+                    config.comfort,
+                    config.vehicle,
                 )
     return out
 
 
-def finalize_rows(rows: list[dict[str, Any]], cfg: ScoringConfig) -> None:
+def finalize_rows(rows: list[dict[str, Any]], config: ScoringConfig) -> None:
     """Add EC (NaN without a predecessor), ``score`` (EPDMS) and ``pdms`` to every row in place.
 
     Rows need ``token``, ``log_name``, ``start_time_s`` and ``simulated_states``.
     """
-    ec = extended_comfort(rows, cfg)
+    ec = extended_comfort(rows, config)
     for row in rows:
         row["two_frame_extended_comfort"] = ec.get(row["token"], math.nan)
-        row["score"] = epdms(row, cfg)
-        row["pdms"] = pdms(row, cfg)
+        row["score"] = epdms(row, config)
+        row["pdms"] = pdms(row, config)

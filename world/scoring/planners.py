@@ -18,8 +18,8 @@ import numpy as np
 
 from artemis.world.navsim.scene import Scene
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.geometry import HEADING, X, Y, to_local
 from artemis.world.scoring.metric_cache import MetricCache
+from artemis.world.scoring.states import HEADING, X, Y, to_local
 from artemis.world.scoring.trajectory import TrajectoryError, check_poses
 
 
@@ -34,16 +34,16 @@ class ConstantVelocityPlanner:
 
     name = "constant-velocity"
 
-    def __init__(self, cfg: ScoringConfig):
-        self.cfg = cfg
+    def __init__(self, config: ScoringConfig):
+        self.config = config
 
     def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
         velocity, _, _ = scene.ego_status()
-        return constant_velocity_poses(float(np.hypot(*velocity[:2])), self.cfg)
+        return constant_velocity_poses(float(np.hypot(*velocity[:2])), self.config)
 
 
-def constant_velocity_poses(speed: float, cfg: ScoringConfig) -> np.ndarray:
-    steps = np.arange(1, cfg.trajectory_poses + 1) * cfg.trajectory_interval
+def constant_velocity_poses(speed: float, config: ScoringConfig) -> np.ndarray:
+    steps = np.arange(1, config.trajectory_poses + 1) * config.trajectory_interval
     return np.column_stack([steps * speed, np.zeros_like(steps), np.zeros_like(steps)])
 
 
@@ -56,22 +56,22 @@ class ConstantTurnRatePlanner:
     name = "constant-turn-rate"
     MIN_SPEED = 1.0
 
-    def __init__(self, cfg: ScoringConfig):
-        self.cfg = cfg
+    def __init__(self, config: ScoringConfig):
+        self.config = config
 
     def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
         velocity, acceleration, _ = scene.ego_status()
         speed = float(np.hypot(*velocity[:2]))
         yaw_rate = float(acceleration[1]) / speed if speed >= self.MIN_SPEED else 0.0
-        return constant_turn_rate_poses(speed, yaw_rate, self.cfg)
+        return constant_turn_rate_poses(speed, yaw_rate, self.config)
 
 
-def constant_turn_rate_poses(speed: float, yaw_rate: float, cfg: ScoringConfig) -> np.ndarray:
+def constant_turn_rate_poses(speed: float, yaw_rate: float, config: ScoringConfig) -> np.ndarray:
     """Poses on the arc of radius ``speed / yaw_rate`` (straight ahead when ``yaw_rate`` is 0)."""
-    t = np.arange(1, cfg.trajectory_poses + 1) * cfg.trajectory_interval
+    t = np.arange(1, config.trajectory_poses + 1) * config.trajectory_interval
     heading = yaw_rate * t
     if abs(yaw_rate) < 1e-9:
-        return constant_velocity_poses(speed, cfg)
+        return constant_velocity_poses(speed, config)
     radius = speed / yaw_rate
     return np.column_stack([radius * np.sin(heading), radius * (1 - np.cos(heading)), heading])
 
@@ -81,11 +81,11 @@ class HumanPlanner:
 
     name = "human"
 
-    def __init__(self, cfg: ScoringConfig):
-        self.cfg = cfg
+    def __init__(self, config: ScoringConfig):
+        self.config = config
 
     def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
-        return scene.ego_future_trajectory(self.cfg.trajectory_poses)
+        return scene.ego_future_trajectory(self.config.trajectory_poses)
 
 
 class PDMClosedPlanner:
@@ -93,16 +93,16 @@ class PDMClosedPlanner:
 
     name = "pdm-closed"
 
-    def __init__(self, cfg: ScoringConfig):
-        self.cfg = cfg
+    def __init__(self, config: ScoringConfig):
+        self.config = config
 
     def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
-        return pdm_closed_poses(cache, self.cfg)
+        return pdm_closed_poses(cache, self.config)
 
 
-def pdm_closed_poses(cache: MetricCache, cfg: ScoringConfig) -> np.ndarray:
-    stride = round(cfg.trajectory_interval / cfg.simulation.interval_length)
-    idx = np.arange(1, cfg.trajectory_poses + 1) * stride
+def pdm_closed_poses(cache: MetricCache, config: ScoringConfig) -> np.ndarray:
+    stride = round(config.trajectory_interval / config.simulation.interval_length)
+    idx = np.arange(1, config.trajectory_poses + 1) * stride
     return to_local(cache.initial_state[[X, Y, HEADING]], cache.pdm_poses[idx])
 
 
@@ -114,7 +114,7 @@ class TrajectoriesPlanner:
     def __init__(
         self,
         trajectories: Mapping[str, Any],
-        cfg: ScoringConfig,
+        config: ScoringConfig,
         source: str = "file",
         name: str = "trajectories",
     ):
@@ -123,7 +123,7 @@ class TrajectoriesPlanner:
         errors = []
         for token, poses in trajectories.items():
             try:
-                self.trajectories[str(token)] = check_poses(poses, cfg, f"token {token!r}")
+                self.trajectories[str(token)] = check_poses(poses, config, f"token {token!r}")
             except TrajectoryError as exc:
                 errors.append(str(exc))
         if errors:
@@ -133,7 +133,7 @@ class TrajectoriesPlanner:
             raise TrajectoryError(f"{source}: {len(errors)} malformed trajectories: {shown}")
 
     @classmethod
-    def from_file(cls, path: Path, cfg: ScoringConfig) -> TrajectoriesPlanner:
+    def from_file(cls, path: Path, config: ScoringConfig) -> TrajectoriesPlanner:
         path = Path(path)
         try:
             data = json.loads(path.read_text())
@@ -146,7 +146,7 @@ class TrajectoriesPlanner:
                 f"{path}: expected an object {{token: [[x, y, heading] × 8]}}, "
                 f"got {type(data).__name__}"
             )
-        return cls(data, cfg, source=str(path))
+        return cls(data, config, source=str(path))
 
     def check_tokens(self, tokens: Iterable[str]) -> list[str]:
         """Raise naming the split tokens the file lacks; warn on (and return) the extra ones."""
@@ -181,10 +181,10 @@ BUILTIN = {
 }
 
 
-def builtin_planner(name: str, cfg: ScoringConfig) -> Planner:
+def builtin_planner(name: str, config: ScoringConfig) -> Planner:
     if name not in BUILTIN:
         raise ValueError(f"unknown planner {name!r}; torch-free planners are {sorted(BUILTIN)}")
-    return BUILTIN[name](cfg)
+    return BUILTIN[name](config)
 
 
 def write_trajectories(path: Path, trajectories: Mapping[str, np.ndarray]) -> None:

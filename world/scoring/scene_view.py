@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from artemis.world.navsim.scene import Scene
-from artemis.world.scoring.geometry import AX, AY, HEADING, STATE_SIZE, VX, VY, X, Y
 from artemis.world.scoring.observation import AGENT_TYPES
+from artemis.world.scoring.states import AX, AY, HEADING, STATE_SIZE, VX, VY, X, Y
 
 
 def ego_state(scene: Scene, i: int) -> np.ndarray:

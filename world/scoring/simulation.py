@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from artemis.world.scoring.config import SimulationConfig, VehicleConfig
-from artemis.world.scoring.geometry import (
+from artemis.world.scoring.states import (
     AX,
     AY,
     HEADING,
@@ -62,10 +62,10 @@ def _banded_difference(rows: int) -> np.ndarray:
 
 
 def fit_velocity_curvature(
-    poses: np.ndarray, cfg: SimulationConfig
+    poses: np.ndarray, config: SimulationConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """[B, N, 3] poses -> velocity profile [B, N-1] and curvature profile [B, N-1]."""
-    dt = cfg.interval_length
+    dt = config.interval_length
     diffs = np.diff(poses, axis=1)
     xy = diffs[..., :2]
     dheading = normalize_angle(diffs[..., 2])
@@ -82,15 +82,15 @@ def fit_velocity_curvature(
     band = _banded_difference(m - 2)
     r = np.block([np.zeros((len(band), 1)), band])
     a_t = np.transpose(a, (0, 2, 1))
-    lhs = a_t @ a + cfg.jerk_penalty * (r.T @ r)[None]
+    lhs = a_t @ a + config.jerk_penalty * (r.T @ r)[None]
     x = np.einsum("bij,bj->bi", np.linalg.pinv(lhs) @ a_t, y)
     velocity = _profile(x[:, 0], x[:, 1:], dt)
 
     a2 = np.repeat(np.tri(m, dtype=np.float64)[None], batch, axis=0)
     a2[:, :, 0] = velocity * dt
     a2[:, 1:, 1:] *= (velocity * dt**2)[:, None, 1:].transpose(0, 2, 1)
-    q = cfg.curvature_rate_penalty * np.eye(m)
-    q[0, 0] = cfg.initial_curvature_penalty
+    q = config.curvature_rate_penalty * np.eye(m)
+    q[0, 0] = config.initial_curvature_penalty
     a2_t = a2.transpose(0, 2, 1)
     x2 = np.einsum("bij,bj->bi", np.linalg.pinv(a2_t @ a2 + q) @ a2_t, dheading)
     curvature = _profile(x2[:, 0], x2[:, 1:], dt)
@@ -100,18 +100,18 @@ def fit_velocity_curvature(
 class LQRTracker:
     """Batch LQR tracker: longitudinal (velocity) and lateral (error, heading, steer) LQR."""
 
-    def __init__(self, reference: np.ndarray, cfg: SimulationConfig, vehicle: VehicleConfig):
+    def __init__(self, reference: np.ndarray, config: SimulationConfig, vehicle: VehicleConfig):
         self._reference = reference
-        self._cfg = cfg
+        self._cfg = config
         self._wheel_base = vehicle.wheel_base
         self._velocity, self._curvature = fit_velocity_curvature(
-            reference[..., [X, Y, HEADING]], cfg
+            reference[..., [X, Y, HEADING]], config
         )
 
     def command(self, index: int, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Acceleration and steering-rate commands at step ``index`` from current ``states``."""
-        cfg = self._cfg
-        horizon, dt = cfg.tracking_horizon, cfg.interval_length
+        config = self._cfg
+        horizon, dt = config.tracking_horizon, config.interval_length
         ref = self._reference[:, index]
         dx, dy = states[:, X] - ref[:, X], states[:, Y] - ref[:, Y]
         ref_heading = ref[:, HEADING]
@@ -131,17 +131,17 @@ class LQRTracker:
 
         accel = np.zeros(len(states))
         steer_rate = np.zeros(len(states))
-        stop = (v_ref <= cfg.stopping_velocity) & (v0 <= cfg.stopping_velocity)
-        accel[stop] = -cfg.stopping_proportional_gain * (v0[stop] - v_ref[stop])
+        stop = (v_ref <= config.stopping_velocity) & (v0 <= config.stopping_velocity)
+        accel[stop] = -config.stopping_proportional_gain * (v0[stop] - v_ref[stop])
         go = ~stop
         if go.any():
             b = horizon * dt
             err = v0[go] - v_ref[go]
             accel[go] = (
                 -1.0
-                / (b * cfg.q_longitudinal * b + cfg.r_longitudinal)
+                / (b * config.q_longitudinal * b + config.r_longitudinal)
                 * b
-                * cfg.q_longitudinal
+                * config.q_longitudinal
                 * err
             )
             vel_profile = _profile(v0[go], np.repeat(accel[go, None], horizon, axis=-1), dt)[
@@ -151,8 +151,8 @@ class LQRTracker:
         return accel, steer_rate
 
     def _lateral(self, x0: np.ndarray, vel: np.ndarray, curv: np.ndarray) -> np.ndarray:
-        cfg = self._cfg
-        dt, horizon = cfg.interval_length, cfg.tracking_horizon
+        config = self._cfg
+        dt, horizon = config.interval_length, config.tracking_horizon
         batch = len(x0)
         eye = np.eye(3)
         in_matrix = np.zeros((3, 1))
@@ -169,11 +169,11 @@ class LQRTracker:
             a = np.einsum("bij,bjk->bik", s_mat, a)
             b = np.einsum("bij,bjk->bik", s_mat, b) + in_matrix
             g = np.einsum("bij,bj->bi", s_mat, g) + aff
-        q = np.diag(cfg.q_lateral)
+        q = np.diag(config.q_lateral)
         err = np.einsum("bij,bj->bi", a, x0) + g
         err[:, 1:] = np.arctan2(np.sin(err[:, 1:]), np.cos(err[:, 1:]))
         bt_q = np.einsum("bij,jk->bik", b.transpose(0, 2, 1), q)
-        inv = -1.0 / (np.einsum("bij,bji->bi", bt_q, b) + cfg.r_lateral)
+        inv = -1.0 / (np.einsum("bij,bji->bi", bt_q, b) + config.r_lateral)
         tail = np.einsum("bij,bj->bi", bt_q, err)
         return (inv * tail)[:, 0]
 
@@ -182,15 +182,15 @@ def propagate_bicycle(
     states: np.ndarray,
     accel_cmd: np.ndarray,
     steer_rate_cmd: np.ndarray,
-    cfg: SimulationConfig,
+    config: SimulationConfig,
     vehicle: VehicleConfig,
 ) -> np.ndarray:
     """One Euler step of the rear-axle kinematic bicycle with first-order actuator lags."""
-    dt = cfg.interval_length
+    dt = config.interval_length
     accel, steer = states[:, AX], states[:, STEER]
     ideal_steer = dt * steer_rate_cmd + steer
-    new_accel = dt / (dt + cfg.accel_time_constant) * (accel_cmd - accel) + accel
-    new_steer = dt / (dt + cfg.steering_angle_time_constant) * (ideal_steer - steer) + steer
+    new_accel = dt / (dt + config.accel_time_constant) * (accel_cmd - accel) + accel
+    new_steer = dt / (dt + config.steering_angle_time_constant) * (ideal_steer - steer) + steer
     new_steer_rate = (new_steer - steer) / dt
 
     v = states[:, VX]
@@ -203,7 +203,7 @@ def propagate_bicycle(
     out[:, VX] = v + new_accel * dt
     out[:, VY] = 0.0
     out[:, STEER] = np.clip(
-        steer + new_steer_rate * dt, -cfg.max_steering_angle, cfg.max_steering_angle
+        steer + new_steer_rate * dt, -config.max_steering_angle, config.max_steering_angle
     )
     out[:, YAW_RATE] = out[:, VX] * np.tan(out[:, STEER]) / vehicle.wheel_base
     out[:, AX] = new_accel
@@ -214,19 +214,22 @@ def propagate_bicycle(
 
 
 def simulate(
-    reference: np.ndarray, initial_state: np.ndarray, cfg: SimulationConfig, vehicle: VehicleConfig
+    reference: np.ndarray,
+    initial_state: np.ndarray,
+    config: SimulationConfig,
+    vehicle: VehicleConfig,
 ) -> np.ndarray:
     """Track [B, num_poses+1, 11] reference states from ``initial_state`` [11] -> simulated."""
-    if reference.ndim != 3 or reference.shape[1] != cfg.num_poses + 1:
+    if reference.ndim != 3 or reference.shape[1] != config.num_poses + 1:
         raise ValueError(
-            f"reference must be [B, {cfg.num_poses + 1}, {STATE_SIZE}], got {reference.shape}"
+            f"reference must be [B, {config.num_poses + 1}, {STATE_SIZE}], got {reference.shape}"
         )
-    tracker = LQRTracker(reference, cfg, vehicle)
+    tracker = LQRTracker(reference, config, vehicle)
     out = np.zeros_like(reference)
     out[:, 0] = initial_state
-    for t in range(1, cfg.num_poses + 1):
+    for t in range(1, config.num_poses + 1):
         accel, steer_rate = tracker.command(t - 1, out[:, t - 1])
-        out[:, t] = propagate_bicycle(out[:, t - 1], accel, steer_rate, cfg, vehicle)
+        out[:, t] = propagate_bicycle(out[:, t - 1], accel, steer_rate, config, vehicle)
     return out
 
 

@@ -14,7 +14,6 @@ from scipy.interpolate import interp1d
 
 from artemis.world.navsim.scene import Scene
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.geometry import HEADING, X, Y, box_polygon, normalize_angle
 from artemis.world.scoring.observation import (
     RED_LIGHT,
     Observation,
@@ -22,6 +21,7 @@ from artemis.world.scoring.observation import (
     TrackedObject,
 )
 from artemis.world.scoring.scene_view import Box, frame_boxes
+from artemis.world.scoring.states import HEADING, X, Y, box_polygon, normalize_angle
 
 
 def red_lights(scene: Scene, i: int) -> tuple[list[str], list[shapely.Polygon]]:
@@ -30,9 +30,9 @@ def red_lights(scene: Scene, i: int) -> tuple[list[str], list[shapely.Polygon]]:
     return [f"{RED_LIGHT}_{cid}" for cid in polygons], list(polygons.values())
 
 
-def ego_footprint(state: np.ndarray, cfg: ScoringConfig) -> shapely.Polygon:
+def ego_footprint(state: np.ndarray, config: ScoringConfig) -> shapely.Polygon:
     """Ego box of a rear-axle state."""
-    v, h = cfg.vehicle, state[HEADING]
+    v, h = config.vehicle, state[HEADING]
     return box_polygon(
         state[X] + v.rear_axle_to_center * np.cos(h),
         state[Y] + v.rear_axle_to_center * np.sin(h),
@@ -47,19 +47,19 @@ def _objects(first: dict[str, Box]) -> dict[str, TrackedObject]:
 
 
 def replay_observation(
-    scene: Scene, initial_state: np.ndarray, cfg: ScoringConfig, horizon_s: float | None = None
+    scene: Scene, initial_state: np.ndarray, config: ScoringConfig, horizon_s: float | None = None
 ) -> Observation:
     """Log replay at 10 Hz from the current frame over ``horizon_s`` (the simulation's if None)."""
-    dt = cfg.simulation.interval_length
-    n = cfg.simulation.num_poses if horizon_s is None else round(horizon_s / dt)
-    per_frame = round(cfg.trajectory_interval / dt)
+    dt = config.simulation.interval_length
+    n = config.simulation.num_poses if horizon_s is None else round(horizon_s / dt)
+    per_frame = round(config.trajectory_interval / dt)
     frames_2hz = list(range(scene.current_index, len(scene.frames)))[: n // per_frame + 1]
     tracks: dict[str, list] = {}
     first: dict[str, Box] = {}
     for k, i in enumerate(frames_2hz):
         for box in frame_boxes(scene, i):
             tracks.setdefault(box.token, []).append(
-                [k * cfg.trajectory_interval, box.x, box.y, box.heading, box.vx, box.vy]
+                [k * config.trajectory_interval, box.x, box.y, box.heading, box.vx, box.vy]
             )
             first.setdefault(box.token, box)
     interps = {}
@@ -82,7 +82,7 @@ def replay_observation(
                     (token, box_polygon(x, y, float(normalize_angle(h)), b.length, b.width))
                 )
         steps.append(items)
-    ego = ego_footprint(initial_state, cfg)
+    ego = ego_footprint(initial_state, config)
     overlapping = {tok for tok, poly in steps[0] if poly.intersects(ego)}
     lights = [red_lights(scene, i) for i in frames_2hz]
     frames = []
@@ -94,13 +94,13 @@ def replay_observation(
 
 
 def forecast_observation(
-    scene: Scene, initial_state: np.ndarray, cfg: ScoringConfig
+    scene: Scene, initial_state: np.ndarray, config: ScoringConfig
 ) -> Observation:
     """PDM-Closed's own view: current boxes forecast at constant velocity (every 2nd step)."""
-    c = cfg.pdm_closed
-    dt = cfg.simulation.interval_length
-    steps = max(cfg.simulation.num_poses + round(1.0 / dt), c.trajectory_poses)
-    center = initial_state[[X, Y]] + cfg.vehicle.rear_axle_to_center * np.array(
+    c = config.pdm_closed
+    dt = config.simulation.interval_length
+    steps = max(config.simulation.num_poses + round(1.0 / dt), c.trajectory_poses)
+    center = initial_state[[X, Y]] + config.vehicle.rear_axle_to_center * np.array(
         [np.cos(initial_state[HEADING]), np.sin(initial_state[HEADING])]
     )
     boxes = [
@@ -116,7 +116,7 @@ def forecast_observation(
             box_polygon(b.x + t * b.vx, b.y + t * b.vy, b.heading, b.length, b.width) for b in boxes
         ]
         frames.append(OccupancyFrame([b.token for b in boxes] + lt, polys + lp))
-    ego = ego_footprint(initial_state, cfg)
+    ego = ego_footprint(initial_state, config)
     collided = []
     for token in frames[0].intersects(ego):
         if RED_LIGHT in token and not ego.within(frames[0][token]):

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic import polylines as geo
 from artemis.world.synthetic.config import TURNS, EgoConfig
 from artemis.world.synthetic.roads import Network, route_groups
 from artemis.world.synthetic.traffic import Follower
@@ -101,7 +101,7 @@ def _serving_lanes(net: Network, route: list[int]) -> list[int]:
 
 def plan_ego(
     net: Network,
-    cfg: EgoConfig,
+    config: EgoConfig,
     rng: np.random.Generator,
     turns: tuple[float, ...] | None = None,
 ) -> EgoPlan:
@@ -136,7 +136,7 @@ def plan_ego(
         a = net.lanes[lane].centerline
         if target != lane:
             b = net.lanes[target].centerline
-            span = int(rng.uniform(*cfg.lane_change_length))
+            span = int(rng.uniform(*config.lane_change_length))
             room = len(a) - 1 - lo - 12
             span = min(span, max(room - 6, 8))
             i1 = lo + 4 + int(rng.integers(0, max(room - span - 4, 1)))
@@ -156,21 +156,21 @@ def plan_ego(
 
 
 def make_ego(
-    plan: EgoPlan, cfg: EgoConfig, speed_limit: float, rng: np.random.Generator
+    plan: EgoPlan, config: EgoConfig, speed_limit: float, rng: np.random.Generator
 ) -> Follower:
     """The ego as a path follower: index -1, the Pacifica box, a random initial speed."""
     ego = Follower(
         -1,
         plan.path,
         plan.lane_at,
-        cfg.length,
-        cfg.width,
-        cfg.height,
-        float(rng.uniform(*cfg.desired_speed_factor)),
-        rear_offset=cfg.rear_axle_to_center,
+        config.length,
+        config.width,
+        config.height,
+        float(rng.uniform(*config.desired_speed_factor)),
+        rear_offset=config.rear_axle_to_center,
     )
-    ego.v = float(rng.uniform(*cfg.initial_speed_factor)) * speed_limit
-    ego.s = cfg.rear_axle_to_center
+    ego.v = float(rng.uniform(*config.initial_speed_factor)) * speed_limit
+    ego.s = config.rear_axle_to_center
     return ego
 
 

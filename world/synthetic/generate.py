@@ -28,7 +28,7 @@ from artemis.world.scenarios import SCENARIO_DIR, write_scenario
 from artemis.world.synthetic.config import LOCATIONS, REGISTRY_JSON, WorldConfig
 from artemis.world.synthetic.map_writer import write_maps
 from artemis.world.synthetic.roads import Network, build_network
-from artemis.world.synthetic.scenario import label_log
+from artemis.world.synthetic.scenario_labels import label_log
 from artemis.world.synthetic.simulate import simulate_log
 from artemis.world.synthetic.writer import LogIdentity, write_log
 
@@ -54,10 +54,10 @@ class TileSpec:
 
 
 def tile_spec(
-    split: str, seed: int, index: int, cfg: WorldConfig
+    split: str, seed: int, index: int, config: WorldConfig
 ) -> tuple[TileSpec, np.random.Generator]:
     """Where and what log ``index`` of a split is, plus its network generator."""
-    rc = cfg.road
+    rc = config.road
     if not 0 <= index < rc.max_tiles_per_split:
         raise ValueError(
             f"log index {index} out of range: a split holds at most {rc.max_tiles_per_split} logs"
@@ -65,7 +65,7 @@ def tile_spec(
     rng = np.random.default_rng(
         np.random.SeedSequence([seed, split_key(split), index, NETWORK_STREAM])
     )
-    layout = _draw_layout(rng, cfg)
+    layout = _draw_layout(rng, config)
     location = sorted(LOCATIONS)[int(rng.integers(len(LOCATIONS)))]
     band = split_key(split) % rc.split_bands
     ox, oy = LOCATIONS[location]["origin"]
@@ -74,38 +74,38 @@ def tile_spec(
         oy + (index // rc.tiles_per_row) * rc.tile_pitch + band * rc.band_pitch,
     )
     base_id = (band * rc.max_tiles_per_split + index + 1) * IDS_PER_TILE
-    n_frames = int(rng.integers(cfg.frames_per_log[0], cfg.frames_per_log[1] + 1))
+    n_frames = int(rng.integers(config.frames_per_log[0], config.frames_per_log[1] + 1))
     return TileSpec(split, seed, index, layout, location, origin, base_id, n_frames), rng
 
 
-def _draw_layout(rng: np.random.Generator, cfg: WorldConfig) -> str:
-    """A layout of ``cfg.road.layouts``: uniform, or by ``cfg.mix.layouts`` (LAYOUTS order)."""
-    layouts = cfg.road.layouts
-    if cfg.mix.layouts is None:
+def _draw_layout(rng: np.random.Generator, config: WorldConfig) -> str:
+    """A layout of ``config.road.layouts``: uniform, or by ``config.mix.layouts`` (LAYOUTS order)."""
+    layouts = config.road.layouts
+    if config.mix.layouts is None:
         return str(layouts[int(rng.integers(len(layouts)))])
-    weights = np.array([cfg.mix.layouts[LAYOUTS.index(name)] for name in layouts], float)
+    weights = np.array([config.mix.layouts[LAYOUTS.index(name)] for name in layouts], float)
     if weights.sum() <= 0:
         raise ValueError(f"the mix gives weight 0 to every layout of {layouts}")
     return str(layouts[int(rng.choice(len(layouts), p=weights / weights.sum()))])
 
 
-def tile_network(spec: TileSpec, rng: np.random.Generator, cfg: WorldConfig) -> Network:
-    return build_network(spec.layout, np.array(spec.origin), spec.base_id, cfg.road, rng)
+def tile_network(spec: TileSpec, rng: np.random.Generator, config: WorldConfig) -> Network:
+    return build_network(spec.layout, np.array(spec.origin), spec.base_id, config.road, rng)
 
 
 def generate_log(
-    data_root: Path, split: str, seed: int, index: int, cfg: WorldConfig, sensors: bool = True
+    data_root: Path, split: str, seed: int, index: int, config: WorldConfig, sensors: bool = True
 ) -> dict[str, Any]:
     """Build, simulate and write one log (``sensors=False``: the pickle only) and its scenario
     sidecar (``world/scenarios.py``); return its summary."""
-    spec, net_rng = tile_spec(split, seed, index, cfg)
-    net = tile_network(spec, net_rng, cfg)
+    spec, net_rng = tile_spec(split, seed, index, config)
+    net = tile_network(spec, net_rng, config)
     rng = np.random.default_rng(
         np.random.SeedSequence([seed, split_key(split), index, WORLD_STREAM])
     )
-    sim = simulate_log(net, cfg, spec.n_frames, rng)
+    sim = simulate_log(net, config, spec.n_frames, rng)
     ident = LogIdentity(split, seed, index, spec.location)
-    summary = write_log(sim, ident, data_root, cfg, rng, sensors)
+    summary = write_log(sim, ident, data_root, config, rng, sensors)
     label = label_log(sim, ident.log_name)
     write_scenario(data_root, split, label)
     summary |= {
@@ -129,7 +129,7 @@ def _registry(data_root: Path) -> dict[str, Any]:
 
 
 def register_split(
-    data_root: Path, split: str, seed: int, scenes: int, cfg: WorldConfig
+    data_root: Path, split: str, seed: int, scenes: int, config: WorldConfig
 ) -> dict[str, Any]:
     """Add a split to the root's registry, refusing a seed or band another split holds."""
     reg = _registry(data_root)
@@ -140,21 +140,21 @@ def register_split(
             raise ValueError(
                 f"seed {seed} is already used by split {other!r} in {data_root}; splits need distinct seeds"
             )
-        if split_key(other) % cfg.road.split_bands == split_key(split) % cfg.road.split_bands:
+        if split_key(other) % config.road.split_bands == split_key(split) % config.road.split_bands:
             raise ValueError(
                 f"split names {split!r} and {other!r} map to the same map band; rename one"
             )
-    reg["splits"][split] = {"seed": seed, "scenes": scenes, "config": cfg.to_dict()}
+    reg["splits"][split] = {"seed": seed, "scenes": scenes, "config": config.to_dict()}
     return reg
 
 
 def write_all_maps(data_root: Path, registry: dict[str, Any]) -> None:
     by_location: dict[str, list[Network]] = {}
     for split, entry in sorted(registry["splits"].items()):
-        cfg = WorldConfig.from_dict(entry["config"])
+        config = WorldConfig.from_dict(entry["config"])
         for index in range(entry["scenes"]):
-            spec, rng = tile_spec(split, entry["seed"], index, cfg)
-            by_location.setdefault(spec.location, []).append(tile_network(spec, rng, cfg))
+            spec, rng = tile_spec(split, entry["seed"], index, config)
+            by_location.setdefault(spec.location, []).append(tile_network(spec, rng, config))
     write_maps(data_root / "maps", by_location)
     path = data_root / "maps" / REGISTRY_JSON
     path.write_text(json.dumps(registry, indent=1, sort_keys=True) + "\n")
@@ -166,10 +166,10 @@ def log_layouts(data_root: Path, split: str) -> dict[str, str]:
     entry = _registry(Path(data_root))["splits"].get(split)
     if entry is None:
         return {}
-    cfg = WorldConfig.from_dict(entry["config"])
+    config = WorldConfig.from_dict(entry["config"])
     layouts = {}
     for index in range(entry["scenes"]):
-        spec, _ = tile_spec(split, entry["seed"], index, cfg)
+        spec, _ = tile_spec(split, entry["seed"], index, config)
         layouts[LogIdentity(split, entry["seed"], index, spec.location).log_name] = spec.layout
     return layouts
 
@@ -183,7 +183,7 @@ def generate_split(
     split: str,
     scenes: int,
     seed: int,
-    cfg: WorldConfig,
+    config: WorldConfig,
     workers: int = 1,
     sensors: bool = True,
 ) -> Iterator[dict[str, Any]]:
@@ -196,12 +196,12 @@ def generate_split(
     if not split or "/" in split or split.startswith("."):
         raise ValueError(f"invalid split name {split!r}")
     data_root = Path(data_root)
-    registry = register_split(data_root, split, seed, scenes, cfg)
+    registry = register_split(data_root, split, seed, scenes, config)
     for sub in ("navsim_logs", "sensor_blobs", SCENARIO_DIR):
         stale = data_root / sub / split
         if stale.exists() and split in _registry(data_root)["splits"]:
             shutil.rmtree(stale)
-    jobs = [(data_root, split, seed, i, cfg, sensors) for i in range(scenes)]
+    jobs = [(data_root, split, seed, i, config, sensors) for i in range(scenes)]
     if workers <= 1:
         for job in jobs:
             yield _run(job)

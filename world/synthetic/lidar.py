@@ -26,13 +26,13 @@ INTENSITY = {
 }
 
 
-def ray_directions(cfg: SensorConfig) -> tuple[np.ndarray, np.ndarray]:
+def ray_directions(config: SensorConfig) -> tuple[np.ndarray, np.ndarray]:
     """Unit ray directions [R, 3] (sensor = ego orientation) and their ring index [R]."""
-    el = np.radians(np.linspace(*cfg.lidar_elevation_deg, cfg.lidar_rings))
-    az = np.linspace(-np.pi, np.pi, cfg.lidar_azimuth_steps, endpoint=False)
+    el = np.radians(np.linspace(*config.lidar_elevation_deg, config.lidar_rings))
+    az = np.linspace(-np.pi, np.pi, config.lidar_azimuth_steps, endpoint=False)
     E, A = np.meshgrid(el, az, indexing="ij")
     d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(-1, 3)
-    ring = np.repeat(np.arange(cfg.lidar_rings), cfg.lidar_azimuth_steps)
+    ring = np.repeat(np.arange(config.lidar_rings), config.lidar_azimuth_steps)
     return d, ring
 
 
@@ -41,7 +41,7 @@ def cast(
     materials: list[str],
     ego_pose: tuple[float, float, float],
     ground: tuple[shapely.Geometry, shapely.Geometry, shapely.Geometry],
-    cfg: SensorConfig,
+    config: SensorConfig,
     rng: np.random.Generator,
 ) -> np.ndarray:
     """Point cloud [6, N] for boxes [M, 7] (x y z l w h yaw, ego frame) and ground layers.
@@ -49,8 +49,8 @@ def cast(
     ``ground`` = (asphalt, walkway, marking) geometries in global coordinates, used only to
     pick the intensity of ground returns.
     """
-    d, ring = ray_directions(cfg)
-    o = np.asarray(cfg.lidar_translation, float)
+    d, ring = ray_directions(config)
+    o = np.asarray(config.lidar_translation, float)
     t_best = np.full(len(d), np.inf)
     mat = np.full(len(d), -1)
     down = d[:, 2] < -1e-6
@@ -70,8 +70,8 @@ def cast(
         hit = (tmax >= tmin) & (tmin > 0) & (tmin < t_best)
         t_best[hit] = tmin[hit]
         mat[hit] = k
-    keep = t_best < cfg.lidar_range_m
-    t = t_best[keep] + rng.normal(0.0, cfg.lidar_noise_m, size=int(keep.sum()))
+    keep = t_best < config.lidar_range_m
+    t = t_best[keep] + rng.normal(0.0, config.lidar_noise_m, size=int(keep.sum()))
     pts = o + d[keep] * t[:, None]
     mk = mat[keep]
     intensity = np.empty(len(pts))

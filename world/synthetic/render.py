@@ -17,7 +17,7 @@ import shapely
 from PIL import Image, ImageDraw
 from shapely.geometry import Polygon, box
 
-from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic import polylines as geo
 from artemis.world.synthetic.config import CAMERA_YAW_DEG, SensorConfig
 from artemis.world.synthetic.roads import CENTRE, DASHED, SOLID, Network
 
@@ -33,29 +33,29 @@ class Camera:
     intrinsic: np.ndarray
 
 
-def camera_rig(cfg: SensorConfig) -> dict[str, Camera]:
+def camera_rig(config: SensorConfig) -> dict[str, Camera]:
     """The 8 NAVSIM cameras with intrinsics scaled to the configured image size."""
-    scale = cfg.image_width / cfg.reference_width
-    f = cfg.reference_focal * scale
+    scale = config.image_width / config.reference_width
+    f = config.reference_focal * scale
     K = np.array(
         [
-            [f, 0, cfg.image_width / 2],
-            [0, f, cfg.reference_cy * cfg.image_height / cfg.reference_height],
+            [f, 0, config.image_width / 2],
+            [0, f, config.reference_cy * config.image_height / config.reference_height],
             [0, 0, 1.0],
         ]
     )
     rig = {}
     for name, yaw_deg in CAMERA_YAW_DEG.items():
-        yaw, pitch = np.radians(yaw_deg), np.radians(cfg.camera_pitch_deg)
+        yaw, pitch = np.radians(yaw_deg), np.radians(config.camera_pitch_deg)
         rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
         ry = np.array(
             [[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0], [-np.sin(pitch), 0, np.cos(pitch)]]
         )
         pos = np.array(
             [
-                cfg.lidar_translation[0] + cfg.camera_forward * np.cos(yaw),
-                cfg.camera_forward * np.sin(yaw),
-                cfg.camera_height,
+                config.lidar_translation[0] + config.camera_forward * np.cos(yaw),
+                config.camera_forward * np.sin(yaw),
+                config.camera_height,
             ]
         )
         rig[name] = Camera(name, rz @ ry @ CAM_BASE, pos, K)
@@ -99,8 +99,8 @@ def random_look(rng: np.random.Generator) -> Look:
 class WorldPainter:
     """Static world geometry of one network, prepared once per log."""
 
-    def __init__(self, net: Network, cfg: SensorConfig, look: Look) -> None:
-        self.cfg, self.look, self.net = cfg, look, net
+    def __init__(self, net: Network, config: SensorConfig, look: Look) -> None:
+        self.config, self.look, self.net = config, look, net
         asphalt = list(net.road_segments.values()) + list(net.intersections.values())
         asphalt += [lane.polygon for lane in net.lanes.values() if lane.kind == "connector"]
         self.layers: list[tuple[list[Polygon], np.ndarray, float]] = [
@@ -111,11 +111,11 @@ class WorldPainter:
         marks, colors = [], []
         for line, kind in net.boundaries.values():
             if kind == DASHED:
-                for seg in _dashes(line, cfg.dash_length, cfg.dash_gap):
-                    marks.append(_thin(seg, cfg.marking_width))
+                for seg in _dashes(line, config.dash_length, config.dash_gap):
+                    marks.append(_thin(seg, config.marking_width))
                     colors.append((235, 235, 230))
             elif kind in (CENTRE, SOLID):
-                marks.append(_thin(line, cfg.marking_width))
+                marks.append(_thin(line, config.marking_width))
                 colors.append((230, 190, 60) if kind == CENTRE else (235, 235, 230))
         for poly in net.markings:
             marks.append(poly)
@@ -131,7 +131,7 @@ class WorldPainter:
 
     def ground(self, center: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """(ring [N, 3] global, colour) of every ground polygon near ``center``, in draw order."""
-        r = self.cfg.render_range_m
+        r = self.config.render_range_m
         clip = box(center[0] - r, center[1] - r, center[0] + r, center[1] + r)
         out = []
         for polys, color, z in self.layers:
@@ -146,7 +146,7 @@ class WorldPainter:
         for i in near:
             out.append((_ring3(self.marks[i], 0.0), np.array(self.mark_colors[i], float)))
         kh = (
-            self.cfg.marking_width
+            self.config.marking_width
         )  # kerb faces are drawn as thin raised strips at the walkway edge
         for kerb in self.net.kerbs:
             inside = np.abs(kerb - center).max(axis=1) < r
@@ -249,11 +249,11 @@ def render_camera(
     ground: list[tuple[np.ndarray, np.ndarray]],
     faces: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
     ego_pose: tuple[float, float, float],
-    cfg: SensorConfig,
+    config: SensorConfig,
     look: Look,
 ) -> np.ndarray:
     """Render one camera (uint8 H×W×3) at an ego rear-axle pose (global)."""
-    W, H = cfg.image_width, cfg.image_height
+    W, H = config.image_width, config.image_height
     ex, ey, eh = ego_pose
     c, s = np.cos(eh), np.sin(eh)
     ego_R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
@@ -269,7 +269,7 @@ def render_camera(
     img = np.broadcast_to(img, (H, W, 3)).astype(np.uint8)
     pil = Image.fromarray(np.ascontiguousarray(img))
     draw = ImageDraw.Draw(pil)
-    near = cfg.near_plane
+    near = config.near_plane
 
     def draw_poly(pts_world: np.ndarray, color: np.ndarray) -> None:
         pc = (pts_world - cam_pos) @ world_to_cam.T

@@ -24,7 +24,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
-from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic import polylines as geo
 from artemis.world.synthetic.config import RoadConfig
 
 # boundary_type_fid (py123d: 0 dashed white, 2 solid white, 3 unknown); 1 = our yellow centre line,
@@ -166,10 +166,15 @@ class NetworkBuilder:
     """Adds roads and nodes, then joins them with connectors and derived layers."""
 
     def __init__(
-        self, layout: str, origin: np.ndarray, ids: Ids, cfg: RoadConfig, rng: np.random.Generator
+        self,
+        layout: str,
+        origin: np.ndarray,
+        ids: Ids,
+        config: RoadConfig,
+        rng: np.random.Generator,
     ) -> None:
         self.net = Network(layout=layout, origin=np.asarray(origin, float))
-        self.ids, self.cfg, self.rng = ids, cfg, rng
+        self.ids, self.config, self.rng = ids, config, rng
 
     def node(self, center: np.ndarray, kind: str, signalized: bool = False) -> int:
         nid = self.ids()
@@ -188,7 +193,7 @@ class NetworkBuilder:
         walkways: bool = True,
     ) -> Road:
         """A road along ``reference`` (start_node → end_node) with lanes on both sides."""
-        ref = geo.resample(np.asarray(reference, float), self.cfg.sample_step)
+        ref = geo.resample(np.asarray(reference, float), self.config.sample_step)
         rid = self.ids()
         two_way = bool(n_forward and n_backward)
         fwd = (
@@ -213,7 +218,7 @@ class NetworkBuilder:
         )
         self.net.road_segments[self.ids()] = _polygon(geo.strip_polygon(left_edge, right_edge))
         if walkways:
-            ww = float(self.rng.uniform(*self.cfg.walkway_width))
+            ww = float(self.rng.uniform(*self.config.walkway_width))
             for edge, sign in ((left_edge, 1.0), (right_edge, -1.0)):
                 outer = geo.offset(edge, sign * ww)
                 ring = (
@@ -282,7 +287,10 @@ class NetworkBuilder:
             ends: list[LineString] = []
             for gi in incoming:
                 for go in outgoing:
-                    if gi.road == go.road or abs(_turn_angle(self.net, gi, go)) > self.cfg.max_turn:
+                    if (
+                        gi.road == go.road
+                        or abs(_turn_angle(self.net, gi, go)) > self.config.max_turn
+                    ):
                         continue
                     polys += self._connector_group(node, gi, go, incoming, outgoing)
                     ends += [self._end_edge(gi, -1), self._end_edge(go, 0)]
@@ -333,7 +341,9 @@ class NetworkBuilder:
         for i, j in pairs:
             a, b = self.net.lanes[gi.lanes[i]], self.net.lanes[go.lanes[j]]
             ha, hb = geo.headings(a.centerline)[-1], geo.headings(b.centerline)[0]
-            base = geo.hermite(a.centerline[-1], ha, b.centerline[0], hb, self.cfg.connector_points)
+            base = geo.hermite(
+                a.centerline[-1], ha, b.centerline[0], hb, self.config.connector_points
+            )
             width = 0.5 * (a.width + b.width)
             poly = _single(LineString(base).buffer(width / 2, cap_style="flat"))
             left, right = geo.offset(base, width / 2), geo.offset(base, -width / 2)
@@ -414,15 +424,15 @@ def _arm_radii(angles: list[float], half_widths: list[float], margin: float) -> 
     return radii
 
 
-def _lanes(cfg: RoadConfig, rng: np.random.Generator, lo: int | None = None) -> int:
-    return int(rng.integers(lo or cfg.lanes_per_direction[0], cfg.lanes_per_direction[1] + 1))
+def _lanes(config: RoadConfig, rng: np.random.Generator, lo: int | None = None) -> int:
+    return int(rng.integers(lo or config.lanes_per_direction[0], config.lanes_per_direction[1] + 1))
 
 
 def _arm_reference(
-    start: np.ndarray, angle: float, length: float, cfg: RoadConfig, rng: np.random.Generator
+    start: np.ndarray, angle: float, length: float, config: RoadConfig, rng: np.random.Generator
 ) -> np.ndarray:
-    k = float(rng.uniform(-1, 1)) * cfg.max_curvature * 0.6
-    return geo.clothoid_road(start, angle, length, [0.0, 0.0, k, k], cfg.sample_step)
+    k = float(rng.uniform(-1, 1)) * config.max_curvature * 0.6
+    return geo.clothoid_road(start, angle, length, [0.0, 0.0, k, k], config.sample_step)
 
 
 def _junction(
@@ -434,15 +444,15 @@ def _junction(
     speed: float,
 ) -> NetworkBuilder:
     """Arms radiating from one node; ``lanes[k]`` = (outbound, inbound) lane counts."""
-    cfg, rng = b.cfg, b.rng
+    config, rng = b.config, b.rng
     center = b.net.origin
     hw = [max(o, i) * width for o, i in lanes]
-    radii = _arm_radii(angles, hw, cfg.junction_margin)
+    radii = _arm_radii(angles, hw, config.junction_margin)
     nid = b.node(center, "junction", signalized)
     arms = []
     for angle, (n_out, n_in), r in zip(angles, lanes, radii):
         start = center + r * np.array([np.cos(angle), np.sin(angle)])
-        ref = _arm_reference(start, angle, float(rng.uniform(*cfg.arm_length)), cfg, rng)
+        ref = _arm_reference(start, angle, float(rng.uniform(*config.arm_length)), config, rng)
         terminal = b.node(ref[-1], "terminal")
         arms.append(b.road(ref, n_out, n_in, width, speed, nid, terminal))
     b.connect()
@@ -461,10 +471,10 @@ def _junction(
 
 def _crossing(b: NetworkBuilder, road: Road, signalized: bool, phase: int) -> None:
     """Crosswalk near the arm start, stop lines before it on the inbound lanes."""
-    cfg = b.cfg
+    config = b.config
     ref = road.reference
     s = geo.arc_length(ref)
-    s0, s1 = 1.0, 1.0 + cfg.crosswalk_width
+    s0, s1 = 1.0, 1.0 + config.crosswalk_width
     if s[-1] < s1 + 10:
         return
     left, right = road.n_backward * road.width, -road.n_forward * road.width
@@ -487,7 +497,7 @@ def _crossing(b: NetworkBuilder, road: Road, signalized: bool, phase: int) -> No
         lane = b.net.lanes[lid]
         ls = geo.arc_length(lane.centerline)
         at = ls[-1] - s1 - 0.5
-        pts = geo.interpolate(lane.centerline, ls, np.array([at - cfg.stop_line_depth, at]))
+        pts = geo.interpolate(lane.centerline, ls, np.array([at - config.stop_line_depth, at]))
         poly = _polygon(
             geo.strip_polygon(geo.offset(pts, lane.width / 2), geo.offset(pts, -lane.width / 2))
         )
@@ -501,42 +511,48 @@ def _crossing(b: NetworkBuilder, road: Road, signalized: bool, phase: int) -> No
 
 
 def layout_straight(b: NetworkBuilder, curved: bool) -> NetworkBuilder:
-    cfg, rng = b.cfg, b.rng
-    length = 2 * float(rng.uniform(*cfg.arm_length))
+    config, rng = b.config, b.rng
+    length = 2 * float(rng.uniform(*config.arm_length))
     heading = float(rng.uniform(-np.pi, np.pi))
-    k = cfg.max_curvature if curved else 0.0
+    k = config.max_curvature if curved else 0.0
     knots = [float(v) for v in rng.uniform(-k, k, size=4)] if curved else [0.0, 0.0]
     start = b.net.origin - 0.5 * length * np.array([np.cos(heading), np.sin(heading)])
-    ref = geo.clothoid_road(start, heading, length, knots, cfg.sample_step)
+    ref = geo.clothoid_road(start, heading, length, knots, config.sample_step)
     ref = ref - (ref[len(ref) // 2] - b.net.origin)
     a, c = b.node(ref[0], "terminal"), b.node(ref[-1], "terminal")
-    width = float(rng.uniform(*cfg.lane_width))
+    width = float(rng.uniform(*config.lane_width))
     b.road(
-        ref, _lanes(cfg, rng), _lanes(cfg, rng), width, float(rng.choice(cfg.speed_limits)), a, c
+        ref,
+        _lanes(config, rng),
+        _lanes(config, rng),
+        width,
+        float(rng.choice(config.speed_limits)),
+        a,
+        c,
     )
     return b
 
 
 def layout_merge(b: NetworkBuilder) -> NetworkBuilder:
     """A main road through a node with an on-ramp from the right; lanes may drop after it."""
-    cfg, rng = b.cfg, b.rng
-    width = float(rng.uniform(*cfg.lane_width))
-    speed = float(rng.choice(cfg.speed_limits))
+    config, rng = b.config, b.rng
+    width = float(rng.uniform(*config.lane_width))
+    speed = float(rng.choice(config.speed_limits))
     heading = float(rng.uniform(-np.pi, np.pi))
-    n_main = _lanes(cfg, rng, lo=2)
+    n_main = _lanes(config, rng, lo=2)
     n_after = n_main - int(rng.integers(0, 2))
     ramp = heading + np.pi + np.radians(float(rng.uniform(35, 45)))
     angles = [heading + np.pi, heading, ramp]
     lanes = [(n_main, n_main), (n_after, n_main), (0, 1)]
     center = b.net.origin
     hw = [max(o, i) * width for o, i in lanes]
-    radii = _arm_radii(angles, hw, cfg.junction_margin)
+    radii = _arm_radii(angles, hw, config.junction_margin)
     nid = b.node(center, "junction")
     arms = []
     for angle, (n_out, n_in), r in zip(angles, lanes, radii):
         start = center + r * np.array([np.cos(angle), np.sin(angle)])
-        length = float(rng.uniform(*cfg.arm_length))
-        ref = geo.clothoid_road(start, angle, length, [0.0, 0.0], cfg.sample_step)
+        length = float(rng.uniform(*config.arm_length))
+        ref = geo.clothoid_road(start, angle, length, [0.0, 0.0], config.sample_step)
         terminal = b.node(ref[-1], "terminal")
         arms.append(b.road(ref, n_out, n_in, width, speed, nid, terminal))
     b.connect()
@@ -544,25 +560,25 @@ def layout_merge(b: NetworkBuilder) -> NetworkBuilder:
 
 
 def layout_roundabout(b: NetworkBuilder) -> NetworkBuilder:
-    cfg, rng = b.cfg, b.rng
-    width = float(rng.uniform(*cfg.lane_width))
-    speed = float(rng.choice(cfg.speed_limits))
+    config, rng = b.config, b.rng
+    width = float(rng.uniform(*config.lane_width))
+    speed = float(rng.choice(config.speed_limits))
     n_arms = int(rng.integers(3, 5))
     base = float(rng.uniform(-np.pi, np.pi))
     angles = [base + k * 2 * np.pi / n_arms + float(rng.uniform(-0.2, 0.2)) for k in range(n_arms)]
-    radius = float(rng.uniform(*cfg.roundabout_radius))
+    radius = float(rng.uniform(*config.roundabout_radius))
     spacing = min(float(geo.wrap(angles[(k + 1) % n_arms] - angles[k])) % (2 * np.pi)
                   for k in range(n_arms))  # fmt: skip
-    gap = min(np.radians(cfg.roundabout_gap_deg), 0.5 * spacing - np.radians(5.0))
+    gap = min(np.radians(config.roundabout_gap_deg), 0.5 * spacing - np.radians(5.0))
     center = b.net.origin
     ring_nodes = [
         b.node(center + radius * np.array([np.cos(a), np.sin(a)]), "junction") for a in angles
     ]
-    ring_width = width * cfg.roundabout_lane_factor
+    ring_width = width * config.roundabout_lane_factor
     for k in range(n_arms):
         a0, a1 = angles[k] + gap, angles[(k + 1) % n_arms] - gap
         a1 = a1 + 2 * np.pi if a1 < a0 else a1
-        ref = geo.arc(center, radius, a0, a1, cfg.sample_step)
+        ref = geo.arc(center, radius, a0, a1, config.sample_step)
         b.road(
             ref,
             1,
@@ -574,11 +590,11 @@ def layout_roundabout(b: NetworkBuilder) -> NetworkBuilder:
             walkways=False,
         )
     for k, angle in enumerate(angles):
-        start = center + (radius + ring_width + cfg.junction_margin + 6.0) * np.array(
+        start = center + (radius + ring_width + config.junction_margin + 6.0) * np.array(
             [np.cos(angle), np.sin(angle)]
         )
-        length = float(rng.uniform(*cfg.arm_length))
-        ref = _arm_reference(start, angle, length, cfg, rng)
+        length = float(rng.uniform(*config.arm_length))
+        ref = _arm_reference(start, angle, length, config, rng)
         terminal = b.node(ref[-1], "terminal")
         b.road(ref, 1, 1, width, speed, ring_nodes[k], terminal)
     b.connect()
@@ -589,13 +605,13 @@ def layout_roundabout(b: NetworkBuilder) -> NetworkBuilder:
 
 
 def build_network(
-    layout: str, origin: np.ndarray, base_id: int, cfg: RoadConfig, rng: np.random.Generator
+    layout: str, origin: np.ndarray, base_id: int, config: RoadConfig, rng: np.random.Generator
 ) -> Network:
     """One tile's network of the given layout, centred at ``origin`` (global metres)."""
-    b = NetworkBuilder(layout, origin, Ids(base_id), cfg, rng)
-    width = float(rng.uniform(*cfg.lane_width))
-    speed = float(rng.choice(cfg.speed_limits))
-    signal = bool(rng.random() < cfg.signalized_share)
+    b = NetworkBuilder(layout, origin, Ids(base_id), config, rng)
+    width = float(rng.uniform(*config.lane_width))
+    speed = float(rng.choice(config.speed_limits))
+    signal = bool(rng.random() < config.signalized_share)
     jitter = [float(v) for v in rng.uniform(-0.15, 0.15, size=4)]
     base = float(rng.uniform(-np.pi, np.pi))
     if layout in ("straight", "curve"):
@@ -604,18 +620,18 @@ def build_network(
         layout_merge(b)
     elif layout == "t_junction":
         angles = [base + k * np.pi / 2 + jitter[k] for k in range(3)]
-        main = _lanes(cfg, rng)
-        lanes = [(main, main), (_lanes(cfg, rng), _lanes(cfg, rng)), (main, main)]
+        main = _lanes(config, rng)
+        lanes = [(main, main), (_lanes(config, rng), _lanes(config, rng)), (main, main)]
         _junction(b, angles, lanes, signal, width, speed)
     elif layout == "cross":
         angles = [base + k * np.pi / 2 + jitter[k] for k in range(4)]
-        lanes = [(_lanes(cfg, rng), _lanes(cfg, rng)) for _ in range(4)]
+        lanes = [(_lanes(config, rng), _lanes(config, rng)) for _ in range(4)]
         _junction(b, angles, lanes, signal, width, speed)
     elif layout == "roundabout":
         layout_roundabout(b)
     else:
-        raise ValueError(f"unknown layout {layout!r}; expected one of {sorted(cfg.layouts)}")
-    carpark_polygons(b.net, rng, cfg.carpark_share, b.ids)
+        raise ValueError(f"unknown layout {layout!r}; expected one of {sorted(config.layouts)}")
+    carpark_polygons(b.net, rng, config.carpark_share, b.ids)
     return b.net
 
 

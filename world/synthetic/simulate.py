@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic import polylines as geo
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.ego import EgoPlan, make_ego, plan_ego
 from artemis.world.synthetic.roads import Network
@@ -296,7 +296,7 @@ def _align_ego_signal(
     entries: list[tuple[float, int, float]],
     signals: Signals,
     speeds: np.ndarray,
-    cfg: WorldConfig,
+    config: WorldConfig,
     rng: np.random.Generator,
 ) -> None:
     """Time the ego's first signal: red on arrival with ``ego_red_share``, else green.
@@ -308,7 +308,7 @@ def _align_ego_signal(
     node's green is lengthened, where it is shorter, to what clearing takes from a standstill
     at the stop line (a long left turn at turning speed, after a red) plus the margin.
     """
-    tc = cfg.traffic
+    tc = config.traffic
     front = ego.s + ego.length / 2
     signalled = [e for e in entries if np.isfinite(signals.green_s(e[1]))]
     if not signalled:
@@ -328,7 +328,7 @@ def _align_ego_signal(
     d1 = 0.5 * (v0 + v1) * t1
     accelerating = (-v0 + np.sqrt(v0**2 + 2 * a * dist)) / a
     travel = accelerating if dist <= d1 else t1 + (dist - d1) / v1
-    arrival = float(travel) - cfg.warmup_s
+    arrival = float(travel) - config.warmup_s
     if rng.random() < tc.ego_red_share:
         signals.align(c, arrival + float(rng.uniform(*tc.ego_red_wait_s)))
     else:

@@ -19,7 +19,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic import polylines as geo
 from artemis.world.synthetic.config import TrafficConfig
 from artemis.world.synthetic.roads import Lane, Network
 
@@ -207,13 +207,13 @@ def _exit_arc(lane: Lane, overlap: Polygon) -> float:
 class Signals:
     """Two-phase fixed-time plans, one per signalised node, with a random offset."""
 
-    def __init__(self, net: Network, cfg: TrafficConfig, rng: np.random.Generator) -> None:
+    def __init__(self, net: Network, config: TrafficConfig, rng: np.random.Generator) -> None:
         self.plans: dict[int, tuple[float, float]] = {}
-        self.cfg = cfg
+        self.config = config
         for node in sorted(net.nodes.values(), key=lambda n: n.id):
             if node.signalized:
-                green = float(rng.uniform(*cfg.green_s))
-                cycle = 2 * (green + cfg.amber_s + cfg.all_red_s)
+                green = float(rng.uniform(*config.green_s))
+                cycle = 2 * (green + config.amber_s + config.all_red_s)
                 self.plans[node.id] = (green, float(rng.uniform(0, cycle)))
         self.connectors = sorted(
             lane.id
@@ -228,7 +228,7 @@ class Signals:
         if lane.phase is None or lane.node not in self.plans:
             return
         green, _ = self.plans[lane.node]
-        half = green + self.cfg.amber_s + self.cfg.all_red_s
+        half = green + self.config.amber_s + self.config.all_red_s
         self.plans[lane.node] = (green, float((lane.phase * half - green_start) % (2 * half)))
 
     def ensure_green(self, connector: int, seconds: float) -> None:
@@ -248,9 +248,9 @@ class Signals:
         if lane.phase is None or lane.node not in self.plans:
             return np.inf
         green, off = self.plans[lane.node]
-        half = green + self.cfg.amber_s + self.cfg.all_red_s
+        half = green + self.config.amber_s + self.config.all_red_s
         u = ((t + off) - lane.phase * half) % (2 * half)
-        return float((green + self.cfg.amber_s - u) % (2 * half))
+        return float((green + self.config.amber_s - u) % (2 * half))
 
     def state(self, connector: int, t: float) -> str:
         """'green', 'amber' or 'red' for a connector ('green' when unsignalised)."""
@@ -258,11 +258,11 @@ class Signals:
         if lane.phase is None or lane.node not in self.plans:
             return "green"
         green, off = self.plans[lane.node]
-        half = green + self.cfg.amber_s + self.cfg.all_red_s
+        half = green + self.config.amber_s + self.config.all_red_s
         u = (t + off) % (2 * half) - lane.phase * half
         if 0 <= u < green:
             return "green"
-        if green <= u < green + self.cfg.amber_s:
+        if green <= u < green + self.config.amber_s:
             return "amber"
         return "red"
 
@@ -273,7 +273,7 @@ class Signals:
 
 def spawn_traffic(
     net: Network,
-    cfg: TrafficConfig,
+    config: TrafficConfig,
     rng: np.random.Generator,
     first_index: int,
     avoid: np.ndarray,
@@ -285,7 +285,7 @@ def spawn_traffic(
     for lane in sorted(net.lanes.values(), key=lambda la: la.id):
         if lane.kind != "lane":
             continue
-        density = float(rng.uniform(*cfg.vehicles_per_100m_lane)) / 100.0
+        density = float(rng.uniform(*config.vehicles_per_100m_lane)) / 100.0
         n = int(rng.poisson(density * lane.length))
         spots = np.sort(rng.uniform(8.0, max(lane.length - 8.0, 8.5), size=n))
         last = -np.inf
@@ -295,7 +295,7 @@ def spawn_traffic(
             p = geo.interpolate(lane.centerline, geo.arc_length(lane.centerline), s)
             if len(avoid) and np.min(np.linalg.norm(avoid - p, axis=1)) < 15.0:
                 continue
-            if np.min(np.linalg.norm(route[::5] - p, axis=1)) > cfg.spawn_radius_m:
+            if np.min(np.linalg.norm(route[::5] - p, axis=1)) > config.spawn_radius_m:
                 continue
             last = s
             lanes = lane_path(net, [lane.id], rng, path_length + s)
@@ -308,7 +308,7 @@ def spawn_traffic(
                 path,
                 ids,
                 *size,
-                float(rng.uniform(*cfg.desired_speed_factor)),
+                float(rng.uniform(*config.desired_speed_factor)),
             )
             f.s = float(s)
             f.v = float(lane.speed_limit * rng.uniform(0.5, 0.9))
@@ -333,18 +333,18 @@ def _color(rng: np.random.Generator) -> tuple[int, int, int]:
 
 
 def spawn_pedestrians(
-    net: Network, cfg: TrafficConfig, rng: np.random.Generator
+    net: Network, config: TrafficConfig, rng: np.random.Generator
 ) -> list[Pedestrian]:
     peds: list[Pedestrian] = []
-    n = int(rng.integers(cfg.pedestrians[0], cfg.pedestrians[1] + 1))
+    n = int(rng.integers(config.pedestrians[0], config.pedestrians[1] + 1))
     for _ in range(n):
-        if net.crosswalk_paths and rng.random() < cfg.crossing_share:
+        if net.crosswalk_paths and rng.random() < config.crossing_share:
             path = net.crosswalk_paths[int(rng.integers(len(net.crosswalk_paths)))]
             path = path if rng.random() < 0.5 else path[::-1].copy()
             peds.append(
                 Pedestrian(
                     path,
-                    float(rng.uniform(*cfg.pedestrian_speed)),
+                    float(rng.uniform(*config.pedestrian_speed)),
                     0.0,
                     True,
                     float(rng.uniform(0, 12)),
@@ -354,16 +354,20 @@ def spawn_pedestrians(
             path = net.walk_paths[int(rng.integers(len(net.walk_paths)))]
             path = path if rng.random() < 0.5 else path[::-1].copy()
             s0 = float(rng.uniform(0, geo.arc_length(path)[-1]))
-            peds.append(Pedestrian(path, float(rng.uniform(*cfg.pedestrian_speed)), s0, False, 0.0))
+            peds.append(
+                Pedestrian(path, float(rng.uniform(*config.pedestrian_speed)), s0, False, 0.0)
+            )
     return peds
 
 
-def spawn_static(net: Network, cfg: TrafficConfig, rng: np.random.Generator) -> list[StaticObject]:
+def spawn_static(
+    net: Network, config: TrafficConfig, rng: np.random.Generator
+) -> list[StaticObject]:
     """Parked cars in car parks; cones, barriers and signs on the outer half of walkways."""
     out: list[StaticObject] = []
     for poly in net.carparks.values():
         minx, miny, maxx, maxy = poly.bounds
-        n = int(rng.integers(cfg.parked_cars[0], cfg.parked_cars[1] + 1))
+        n = int(rng.integers(config.parked_cars[0], config.parked_cars[1] + 1))
         ring = np.asarray(poly.exterior.coords)
         yaw = float(np.arctan2(*(ring[1] - ring[0])[::-1])) + np.pi / 2
         for _ in range(n * 3):
@@ -383,7 +387,7 @@ def spawn_static(net: Network, cfg: TrafficConfig, rng: np.random.Generator) -> 
         ("czone_sign", 0.6, 0.3, 1.6, (250, 150, 30)),
         ("generic_object", 0.8, 0.8, 0.9, (110, 90, 70)),
     )
-    n = int(rng.integers(cfg.static_objects[0], cfg.static_objects[1] + 1))
+    n = int(rng.integers(config.static_objects[0], config.static_objects[1] + 1))
     for _ in range(n):
         if not net.walk_paths:
             break
@@ -456,15 +460,16 @@ def crosswalk_gaps(
     return out
 
 
-def idm(v: float, v0: float, gap: float, dv: float, cfg: TrafficConfig) -> float:
+def idm(v: float, v0: float, gap: float, dv: float, config: TrafficConfig) -> float:
     """Intelligent Driver Model acceleration; ``gap`` = inf for a free road."""
-    free = 1.0 - (v / max(v0, 0.1)) ** cfg.idm_delta
+    free = 1.0 - (v / max(v0, 0.1)) ** config.idm_delta
     if not np.isfinite(gap):
-        return cfg.idm_accel * free
-    s_star = cfg.idm_min_gap + max(
-        0.0, v * cfg.idm_time_headway + v * dv / (2 * np.sqrt(cfg.idm_accel * cfg.idm_decel))
+        return config.idm_accel * free
+    s_star = config.idm_min_gap + max(
+        0.0,
+        v * config.idm_time_headway + v * dv / (2 * np.sqrt(config.idm_accel * config.idm_decel)),
     )
-    return cfg.idm_accel * (free - (s_star / max(gap, 0.1)) ** 2)
+    return config.idm_accel * (free - (s_star / max(gap, 0.1)) ** 2)
 
 
 def obstacles_on_path(

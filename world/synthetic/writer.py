@@ -21,7 +21,7 @@ from pyquaternion import Quaternion
 
 from artemis.world.navsim.logs import CAMERA_NAMES
 from artemis.world.navsim.pcd import write_pcd
-from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic import polylines as geo
 from artemis.world.synthetic.commands import noisy_commands, one_hot, route_command
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.lidar import cast

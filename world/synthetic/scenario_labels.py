@@ -25,7 +25,7 @@ from shapely.geometry import LineString, Point
 from shapely.ops import substring
 
 from artemis.world.scenarios import ScenarioLabel
-from artemis.world.synthetic import geometry as geo
+from artemis.world.synthetic import polylines as geo
 from artemis.world.synthetic.roads import STOP_YIELD
 from artemis.world.synthetic.simulate import Keyframe, SimResult
 
