@@ -1,6 +1,6 @@
 """The world generator's output, byte for byte, for a fixed seed.
 
-A small split (two short logs, small images, a sparse LiDAR) is generated and every written
+A small split (two logs of ``tests/small_world.py``'s world) is generated and every written
 file (the log pickles, the map gpkgs, the camera JPEGs, the LiDAR PCDs, the scenario and map
 JSON sidecars) is hashed with SHA-256, keyed by its path under the data root. The digests below
 were computed from the generator before its long functions were split into steps; a refactor
@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import hashlib
 from collections import defaultdict
-from dataclasses import replace
 from pathlib import Path
 
-from artemis.world.synthetic.config import WorldConfig
+from small_world import tiny_config
+
 from artemis.world.synthetic.generate import generate_split
 
 # File kind (suffix) → SHA-256 over the sorted (relative path, file SHA-256) pairs of that kind.
@@ -28,15 +28,6 @@ DIGESTS = {
     ".pcd": "befb9c2af66d7f48940054f8d35ff8512c5b1a3bb1eea77b986daa9e2c770ccc",
     ".pkl": "7a114d2f1a899ddcbb2f3694656900e4b0baf2022c9fdc6492b6ff9a0f90a2d1",
 }
-
-
-def small_config() -> WorldConfig:
-    config = WorldConfig(frames_per_log=(15, 16))
-    sensors = replace(
-        config.sensors, image_width=128, image_height=72, lidar_rings=12, lidar_azimuth_steps=180
-    )
-    traffic = replace(config.traffic, pedestrians=(1, 3), buildings_per_100m=(0.5, 1.0))
-    return replace(config, sensors=sensors, traffic=traffic)
 
 
 def digests_by_kind(root: Path) -> dict[str, str]:
@@ -51,7 +42,7 @@ def digests_by_kind(root: Path) -> dict[str, str]:
 
 
 def test_fixed_seed_output_is_byte_identical(tmp_path: Path) -> None:
-    list(generate_split(tmp_path, "mini", 2, 5, small_config()))
+    list(generate_split(tmp_path, "mini", 2, 5, tiny_config()))
     got = digests_by_kind(tmp_path)
     changed = sorted(k for k in DIGESTS.keys() | got.keys() if DIGESTS.get(k) != got.get(k))
     assert not changed, f"the generator's output changed for the file kinds {changed}: {got}"

@@ -12,6 +12,7 @@ import numpy as np
 import pyogrio
 import pytest
 from PIL import Image
+from small_world import tiny_config
 
 from artemis.world.navsim.logs import load_log
 from artemis.world.navsim.scene import SceneFilter, SceneLoader
@@ -34,15 +35,6 @@ REFERENCE_KEYS = {
     "sample_next", "ego2global", "lidar2ego", "lidar2global", "anns",
 }  # fmt: skip
 NAVTRAIN = SceneFilter(num_history_frames=4, num_future_frames=10, frame_interval=1)
-
-
-def tiny_config() -> WorldConfig:
-    cfg = WorldConfig(frames_per_log=(15, 16))
-    sensors = replace(
-        cfg.sensors, image_width=128, image_height=72, lidar_rings=12, lidar_azimuth_steps=180
-    )
-    traffic = replace(cfg.traffic, pedestrians=(1, 3), buildings_per_100m=(0.5, 1.0))
-    return replace(cfg, sensors=sensors, traffic=traffic)
 
 
 def generate(root: Path, split: str, scenes: int, seed: int) -> list[dict]:
