@@ -3,7 +3,7 @@ devkit's bridge and the pictures all read.
 
 Everything is global (the map frame) and sampled on one 10 Hz clock ``times`` (seconds from the
 scenario's start frame). The ego is the scorer's [T, 11] state array at the rear axle
-(``artemis.world.scoring.geometry``: X, Y, HEADING, VX, VY, AX, AY, STEER, STEER_RATE,
+(``artemis.world.scoring.states``: X, Y, HEADING, VX, VY, AX, AY, STEER, STEER_RATE,
 YAW_RATE, YAW_ACCEL), as nuPlan's ``EgoState`` holds it. The expert is what the log's driver
 did over the same clock (for nuPlan's progress along the expert route). Agents are one
 :class:`AgentFrame` per step; traffic lights the lane connectors' states per step.
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from artemis.world.scoring.geometry import STATE_SIZE
+from artemis.world.scoring.states import STATE_SIZE
 
 FORMAT = 1
 #: nuPlan's tracked-object categories the world writes (``gt_names`` of the NAVSIM logs).

@@ -23,7 +23,7 @@ from artemis.world.synthetic.generate import generate_split
 
 
 def _generate(root: Path) -> None:
-    list(generate_split(root, "cl", scenes=4, seed=11, cfg=WorldConfig(), sensors=False))
+    list(generate_split(root, "cl", 4, 11, WorldConfig(), sensors=False))
 
 
 def test_starts_keep_history_and_future_inside_the_log() -> None:

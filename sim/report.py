@@ -1,0 +1,93 @@
+"""A run's summary: CLS-NR and CLS-R with bootstrap intervals over scenarios, the score by
+layout and manoeuvre, the failures, and where the wall time went."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+BOOTSTRAP_RESAMPLES = 2000
+TRAFFIC_NAMES = {"non_reactive": "CLS-NR", "reactive": "CLS-R"}
+
+
+def bootstrap_mean(
+    values: Sequence[float], resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0
+) -> dict[str, float]:
+    """Mean with a 95 % percentile-bootstrap interval over the values (scenarios)."""
+    x = np.asarray(values, dtype=np.float64)
+    if len(x) == 0:
+        return {"mean": float("nan"), "low": float("nan"), "high": float("nan"), "n": 0}
+    rng = np.random.default_rng(seed)
+    means = x[rng.integers(0, len(x), size=(resamples, len(x)))].mean(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    return {"mean": float(x.mean()), "low": float(low), "high": float(high), "n": len(x)}
+
+
+def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Per traffic kind: the score over the scenarios that ran, by layout and manoeuvre."""
+    out: dict[str, Any] = {"traffic": {}, "failed": []}
+    for traffic, label in TRAFFIC_NAMES.items():
+        ok = [r for r in rows if r["traffic"] == traffic and r["status"] == "ok"]
+        failed = [r for r in rows if r["traffic"] == traffic and r["status"] != "ok"]
+        if not ok and not failed:
+            continue
+        entry: dict[str, Any] = {
+            "name": label,
+            "score": bootstrap_mean([r["score"] for r in ok]),
+            "scenarios": len(ok),
+            "failed": len(failed),
+        }
+        for key in ("layout", "manoeuvre"):
+            groups: dict[str, list[float]] = {}
+            for r in ok:
+                groups.setdefault(r[key], []).append(r["score"])
+            entry[f"by_{key}"] = {k: bootstrap_mean(v) for k, v in sorted(groups.items())}
+        metric_names = sorted({m for r in ok for m in r["metrics"]})
+        entry["metrics"] = {
+            m: float(np.mean([r["metrics"][m] for r in ok if r["metrics"].get(m) is not None]))
+            for m in metric_names
+        }
+        entry["throughput"] = throughput(ok)
+        out["traffic"][traffic] = entry
+        out["failed"] += [
+            {"scenario_id": r["scenario_id"], "traffic": traffic, "reason": r["reason"]}
+            for r in failed
+        ]
+    return out
+
+
+def throughput(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Simulated seconds per wall second of one worker, and the wall time by part."""
+    simulated = sum(r["meta"]["simulated_s"] for r in rows)
+    wall = sum(r["meta"]["wall_s"] for r in rows)
+    parts: dict[str, float] = {}
+    for r in rows:
+        for part, seconds in r["meta"]["wall_s_by_part"].items():
+            parts[part] = parts.get(part, 0.0) + seconds
+    latencies = [x for r in rows for x in r.get("plan_latency_s", [])]
+    return {
+        "simulated_s": simulated,
+        "wall_s": wall,
+        "simulated_s_per_wall_s": simulated / wall if wall else float("nan"),
+        "wall_share_by_part": {k: v / wall for k, v in parts.items()} if wall else {},
+        "planner_calls": len(latencies),
+        "plan_latency_ms_p50": float(np.percentile(latencies, 50) * 1e3) if latencies else None,
+    }
+
+
+def summary_table(summary: dict[str, Any], title: str) -> str:
+    lines = [title]
+    for entry in summary["traffic"].values():
+        s = entry["score"]
+        lines.append(
+            f"  {entry['name']:<6} {s['mean']:.3f} [{s['low']:.3f}, {s['high']:.3f}]  "
+            f"{entry['scenarios']} scenarios, {entry['failed']} failed, "
+            f"{entry['throughput']['simulated_s_per_wall_s']:.2f} sim s / wall s"
+        )
+    for failure in summary["failed"][:10]:
+        lines.append(
+            f"  failed {failure['scenario_id']} ({failure['traffic']}): {failure['reason']}"
+        )
+    return "\n".join(lines)
