@@ -55,7 +55,7 @@ from artemis.sim.metrics_comfort import (
     within_bounds,
 )
 from artemis.sim.metrics_config import MULTIPLIERS, WEIGHTED, CLSConfig
-from artemis.sim.metrics_map import RouteMap
+from artemis.sim.metrics_map import RouteMap, route_map
 from artemis.sim.metrics_route import (
     ProgressAlongRoute,
     Route,
@@ -66,7 +66,7 @@ from artemis.sim.metrics_route import (
     simplified_route,
 )
 from artemis.world.navsim.maps import NuPlanMap, load_map
-from artemis.world.scoring.geometry import CENTER, HEADING, VX, VY, ego_coords
+from artemis.world.scoring.states import CENTER, HEADING, VX, VY, ego_coords
 
 __all__ = [
     "MULTIPLIERS",
@@ -291,7 +291,7 @@ def score_rollout(
     time_us = _time_us(history.times)
     if np.any(np.diff(time_us) <= 0):
         raise ValueError("rollout times must increase strictly")
-    rmap = RouteMap(nuplan_map if nuplan_map is not None else rollout_map(history))
+    rmap = route_map(nuplan_map if nuplan_map is not None else rollout_map(history))
     states = history.ego
     coords = ego_coords(states, cfg.vehicle)
     centers, corners = coords[:, CENTER], coords[:, :CENTER]

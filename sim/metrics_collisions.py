@@ -10,6 +10,7 @@ oriented_box.py``: ``in_collision``). The PDM scorer's collision and TTC code
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -19,7 +20,7 @@ import shapely
 from artemis.sim.history import AgentFrame
 from artemis.sim.metrics_config import CLSConfig
 from artemis.sim.metrics_map import RouteMap
-from artemis.world.scoring.geometry import HEADING, VX, VY, X, Y, box_polygon
+from artemis.world.scoring.states import HEADING, VX, VY, X, Y
 
 #: nuPlan's Agent types (``common/actor_state/tracked_objects_types.py``: AGENT_TYPES); every
 #: other category is a StaticObject, without velocity.
@@ -40,26 +41,47 @@ class CollisionType(IntEnum):
     ACTIVE_LATERAL_COLLISION = 4
 
 
-@dataclass(frozen=True)
 class Box:
-    """An oriented box with what ``in_collision``'s quick radius check needs."""
+    """An oriented box (centre, heading, length, width), its polygon built on first use.
 
-    x: float
-    y: float
-    heading: float
-    length: float
-    width: float
-    polygon: shapely.Polygon
+    The corners are nuPlan's (``OrientedBox.all_corners``: FL, RL, RR, FR, each ``centre ±
+    half length along the heading ± half width across it``), as the scorer's ``box_polygon``
+    builds them, in scalar arithmetic: TTC projects thousands of boxes and only those passing
+    ``in_collision``'s radius check need a polygon.
+    """
+
+    __slots__ = ("_polygon", "heading", "length", "width", "x", "y")
+
+    def __init__(self, x: float, y: float, heading: float, length: float, width: float):
+        self.x, self.y, self.heading = float(x), float(y), float(heading)
+        self.length, self.width = float(length), float(width)
+        self._polygon: shapely.Polygon | None = None
 
     @classmethod
     def at(cls, x: float, y: float, heading: float, length: float, width: float) -> Box:
-        return cls(x, y, heading, length, width, box_polygon(x, y, heading, length, width))
+        return cls(x, y, heading, length, width)
+
+    @property
+    def polygon(self) -> shapely.Polygon:
+        if self._polygon is None:
+            cos, sin = math.cos(self.heading), math.sin(self.heading)
+            cos_l, sin_l = (
+                math.cos(self.heading + math.pi / 2),
+                math.sin(self.heading + math.pi / 2),
+            )
+            hl, hw = self.length / 2, self.width / 2
+            corners = [
+                (self.x + lat * cos_l + lon * cos, self.y + lat * sin_l + lon * sin)
+                for lon, lat in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))
+            ]
+            self._polygon = shapely.Polygon(corners)
+        return self._polygon
 
 
 def in_collision(a: Box, b: Box) -> bool:
     """Circumscribed circles overlap, then the polygons intersect (``in_collision``)."""
-    radius = (np.hypot(a.width, a.length) + np.hypot(b.width, b.length)) / 2.0
-    if not float(np.hypot(a.x - b.x, a.y - b.y)) < radius:
+    radius = (math.hypot(a.width, a.length) + math.hypot(b.width, b.length)) / 2.0
+    if not math.hypot(a.x - b.x, a.y - b.y) < radius:
         return False
     return bool(a.polygon.intersects(b.polygon))
 

@@ -16,11 +16,13 @@ by the tests), written out here because the metrics report the series themselves
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.signal import savgol_filter
 
 from artemis.world.scoring.config import ComfortConfig, VehicleConfig
-from artemis.world.scoring.geometry import AX, AY, HEADING, center_states
+from artemis.world.scoring.states import AX, AY, HEADING, center_states
 
 #: The low-level metrics, in ``ego_is_comfortable``'s order.
 COMFORT_METRICS = (
@@ -83,13 +85,24 @@ def comfort_bounds(cfg: ComfortConfig) -> dict[str, tuple[float, float]]:
     }
 
 
+def closest_observation(values: np.ndarray, q: float) -> float:
+    """``np.nanpercentile(values, 100 q, method="closest_observation")`` as the devkit's numpy
+    (1.x) computes it: at a tie (virtual index n·q - 1.5 integral) it takes the lower order
+    statistic where that index is even; numpy 2 takes it where it is odd."""
+    data = np.sort(np.asarray(values, dtype=np.float64)[~np.isnan(values)])
+    index = (len(data) * q) - 1 - 0.5
+    lower = math.floor(index)
+    pick = lower if index == lower and lower % 2 == 0 else lower + 1
+    return float(data[min(max(pick, 0), len(data) - 1)])
+
+
 def series_statistics(name: str, values: np.ndarray) -> dict[str, float]:
     """max_, min_, avg_ and p90_<name> as ``MetricBase._compute_time_series_statistic``."""
     return {
         f"max_{name}": float(np.nanmax(values)),
         f"min_{name}": float(np.nanmin(values)),
         f"avg_{name}": float(np.nanmean(values)),
-        f"p90_{name}": float(np.nanpercentile(values, 90, method="closest_observation")),
+        f"p90_{name}": closest_observation(values, 0.9),
     }
 
 

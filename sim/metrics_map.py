@@ -19,6 +19,7 @@ it answers them, which the metrics depend on:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import shapely
@@ -158,3 +159,9 @@ class RouteMap:
             layer = ROADBLOCK_CONNECTOR_LAYER if is_connector else ROADBLOCK_LAYER
             raise MapError(f"{self.map.path}: no roadblock {block_id!r} in {layer}")
         return bool(shapely.contains_xy(blocks[block_id], xy[0], xy[1]))
+
+
+@lru_cache(maxsize=8)
+def route_map(nuplan_map: NuPlanMap) -> RouteMap:
+    """The (per-process cached) metric queries of a loaded map."""
+    return RouteMap(nuplan_map)

@@ -9,7 +9,7 @@ map), each named in :data:`VARIANTS`:
 ``expert``      the log's driver;
 ``offroad``     drifts off the side of the road (drivable area);
 ``oncoming``    drifts into the opposite lane (driving direction);
-``speeding``    the path at 1.8 x the expert's mean speed (speed limit);
+``speeding``    the path at ``SPEEDING_MARGIN`` over the map's highest limit (speed limit);
 ``stopping``    brakes to a stop within 2 s (progress);
 ``reverse``     backs along the path at ``REVERSE_SPEED`` (driving direction, progress);
 ``lead``        the expert with a slow car placed ahead on its path (at-fault collision, TTC);
@@ -49,6 +49,9 @@ from artemis.world.scoring.states import (
 
 DT = 0.1
 MAX_DURATION_S = 15.0
+RAMP_START_S, RAMP_S = 1.0, 2.5  # the lateral drift of offroad/oncoming
+SPEEDING_MARGIN = 1.5  # m/s above the map's highest speed limit: a score of about 1 - 1.5 / 2.23
+LEAD_GAP_M = 25.0  # where the lead car or the cone starts along the path
 REVERSE_SPEED = 4.0  # m/s: 4.4 m against the lane in 1.1 s of samples -> compliance 0.5
 VARIANTS = (
     "expert",
@@ -223,90 +226,68 @@ def _lane_direction_at(rmap: RouteMap, xy: np.ndarray, heading: float) -> float 
     return float(np.cos(direction - heading))
 
 
-def _pick_offset(rmap: RouteMap, xy: np.ndarray, heading: np.ndarray, wanted: str) -> float:
-    """The smallest lateral offset that puts the middle of the path in an oncoming lane
-    (``wanted="oncoming"``) or at least 3 m off the drivable area (``"offroad"``)."""
-    probe = np.linspace(len(xy) // 3, len(xy) - 1, 6).astype(int)
-    vehicle = VehicleConfig()
+def _pick_offset(
+    rmap: RouteMap, xy: np.ndarray, heading: np.ndarray, start: int, wanted: str
+) -> float:
+    """The smallest lateral offset that, from step ``start`` on, puts the ego's centre in oncoming
+    lanes wherever it is in a lane (``wanted="oncoming"``) or mostly at least 3 m off the
+    drivable area (``"offroad"``)."""
+    probe = np.linspace(start, len(xy) - 1, 10).astype(int)
+    shift = VehicleConfig().rear_axle_to_center
+    forward = np.column_stack([np.cos(heading[probe]), np.sin(heading[probe])])
     for magnitude in np.arange(2.0, 25.0, 0.5):
         for sign in (1.0, -1.0):
-            lateral = sign * magnitude
-            shifted = _offset(xy[probe], heading[probe], np.full(len(probe), lateral))
-            centers = shifted + vehicle.rear_axle_to_center * np.column_stack(
-                [np.cos(heading[probe]), np.sin(heading[probe])]
-            )
+            lateral = np.full(len(probe), sign * magnitude)
+            centers = _offset(xy[probe], heading[probe], lateral) + shift * forward
             if wanted == "oncoming":
                 cosines = [_lane_direction_at(rmap, c, h) for c, h in zip(centers, heading[probe])]
-                if all(c is not None and c < -0.8 for c in cosines):
-                    return lateral
+                in_lane = [c for c in cosines if c is not None]
+                if len(in_lane) >= 3 and all(c < -0.8 for c in in_lane):
+                    return sign * magnitude
             else:
                 distances = [rmap.distance_to_drivable_area(c) for c in centers]
-                if all(d is not None and d > 3.0 for d in distances):
-                    return lateral
+                if sum(d is not None and d > 3.0 for d in distances) >= len(probe) // 2:
+                    return sign * magnitude
     raise ValueError(f"no lateral offset makes the path {wanted}")
 
 
-def _static_agent(
-    frames: list[AgentFrame], token: str, category: str, box: np.ndarray, velocity: np.ndarray
+def with_object(
+    frames: list[AgentFrame], token: str, category: str, boxes: np.ndarray, velocity: np.ndarray
 ) -> list[AgentFrame]:
-    """``frames`` with one more object per step (``box`` [T, 7], ``velocity`` [T, 2])."""
+    """``frames`` with one more object per step (``boxes`` [T, 7], ``velocity`` [T, 2])."""
     return [
         AgentFrame(
             [*f.tokens, token],
             [*f.categories, category],
-            np.vstack([f.boxes, box[t]]),
+            np.vstack([f.boxes, boxes[t]]),
             np.vstack([f.velocities, velocity[t]]),
         )
         for t, f in enumerate(frames)
     ]
 
 
-def build_history(log: LogReplay, variant: str, duration: float | None = None) -> RolloutHistory:
-    """One test rollout of ``log`` (see the module docstring for the variants)."""
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r}; known: {VARIANTS}")
-    path = ExpertPath(log)
-    end = min(MAX_DURATION_S, log.duration) if duration is None else duration
-    mean_speed = path.arc[-1] / log.duration
-    if variant == "speeding":
-        end = min(end, path.arc[-1] / (1.8 * mean_speed) - 0.2)
-    times = np.round(np.arange(0.0, end + 1e-9, DT), 10)
-    expert_xy, expert_h = path.at_time(times)
-    expert = states_from_poses(expert_xy, expert_h)
-    agents = agents_at(log, times)
-    ego_xy, ego_h = expert_xy, expert_h
-    rmap = RouteMap(load_map(log.data_root / "maps", log.map_location))
-    if variant in ("offroad", "oncoming"):
-        lateral = _pick_offset(rmap, expert_xy, expert_h, variant)
-        ego_xy = _offset(expert_xy, expert_h, lateral * _ramp(times, 1.0, 2.5))
-    elif variant == "speeding":
-        ego_xy, ego_h = path.at_arc(1.8 * mean_speed * times)
-    elif variant == "stopping":
-        v0 = max(float(np.hypot(*expert[0, [VX, VY]])), 1.0)
-        braking = np.minimum(times, 2.0)
-        ego_xy, ego_h = path.at_arc(v0 * (braking - braking**2 / 4.0))
-    elif variant == "reverse":
-        start = path.arc_at_time(end)
-        ego_xy, ego_h = path.at_arc(start - REVERSE_SPEED * times)
-    elif variant == "jerky":
-        s = mean_speed * (times + 0.12 * np.sin(2 * np.pi * times))
-        ego_xy, ego_h = path.at_arc(s)
-    elif variant in ("lead", "cone"):
-        ahead = path.arc_at_time(0.0) + 25.0
-        if variant == "lead":
-            lead_s = ahead + 0.25 * mean_speed * times
-            size, category, token = (4.6, 1.9, 1.6), "vehicle", "lead_vehicle"
-        else:
-            lead_s = np.full(len(times), ahead)
-            size, category, token = (0.5, 0.5, 0.8), "traffic_cone", "cone"
-        lead_xy, lead_h = path.at_arc(lead_s + VehicleConfig().rear_axle_to_center)
-        boxes = np.column_stack(
-            [lead_xy, np.full(len(times), 0.8), np.tile(size, (len(times), 1)), lead_h]
-        )
-        speed = np.gradient(lead_s, DT) if variant == "lead" else np.zeros(len(times))
-        velocity = np.column_stack([np.cos(lead_h) * speed, np.sin(lead_h) * speed])
-        agents = _static_agent(agents, token, category, boxes, velocity)
-    ego = states_from_poses(ego_xy, ego_h)
+def object_on_path(
+    path: ExpertPath, arc: np.ndarray, size: tuple[float, float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes [T, 7] and velocities [T, 2] of an object whose centre is at arc length ``arc``."""
+    xy, heading = path.at_arc(arc)
+    boxes = np.column_stack([xy, np.full(len(arc), 0.8), np.tile(size, (len(arc), 1)), heading])
+    speed = np.gradient(arc, DT) if len(arc) > 1 else np.zeros(len(arc))
+    return boxes, np.column_stack([np.cos(heading) * speed, np.sin(heading) * speed])
+
+
+def rollout(
+    log: LogReplay,
+    times: np.ndarray,
+    ego_xy: np.ndarray,
+    ego_heading: np.ndarray,
+    agents: list[AgentFrame] | None = None,
+    lights: list[list[tuple[str, bool]]] | None = None,
+    name: str = "custom",
+) -> RolloutHistory:
+    """A rollout of ``log`` on the clock ``times``: the ego's poses given, the expert, agents and
+    lights from the log unless given."""
+    expert_xy, expert_h = ExpertPath(log).at_time(times)
     return RolloutHistory(
         scenario=ScenarioRef(
             data_root=str(log.data_root),
@@ -316,12 +297,55 @@ def build_history(log: LogReplay, variant: str, duration: float | None = None) -
             map_location=log.map_location,
         ),
         traffic="non_reactive",
-        planner=f"test:{variant}",
+        planner=f"test:{name}",
         times=times,
-        ego=ego,
-        expert=expert,
-        agents=agents,
-        lights=lights_at(log, times),
+        ego=states_from_poses(ego_xy, ego_heading),
+        expert=states_from_poses(expert_xy, expert_h),
+        agents=agents_at(log, times) if agents is None else agents,
+        lights=lights_at(log, times) if lights is None else lights,
         route_roadblock_ids=log.route,
-        meta={"variant": variant},
+        meta={"variant": name},
     )
+
+
+def clock(end: float) -> np.ndarray:
+    return np.round(np.arange(0.0, end + 1e-9, DT), 10)
+
+
+def build_history(log: LogReplay, variant: str) -> RolloutHistory:
+    """One test rollout of ``log`` (see the module docstring for the variants)."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; known: {VARIANTS}")
+    path = ExpertPath(log)
+    end = min(MAX_DURATION_S, log.duration)
+    mean_speed = path.arc[-1] / log.duration
+    rmap = RouteMap(load_map(log.data_root / "maps", log.map_location))
+    speeding = max(e.speed_limit_mps or 0.0 for e in rmap.edges.values()) + SPEEDING_MARGIN
+    if variant == "speeding":
+        end = min(end, path.arc[-1] / speeding - 0.2)
+    times = clock(end)
+    ego_xy, ego_h = path.at_time(times)
+    agents = agents_at(log, times)
+    if variant in ("offroad", "oncoming"):
+        ramp = _ramp(times, RAMP_START_S, RAMP_S)
+        settled = int(np.searchsorted(times, RAMP_START_S + RAMP_S))
+        lateral = _pick_offset(rmap, ego_xy, ego_h, settled, variant)
+        ego_xy = _offset(ego_xy, ego_h, lateral * ramp)
+    elif variant == "speeding":
+        ego_xy, ego_h = path.at_arc(speeding * times)
+    elif variant == "stopping":
+        v0 = max(float(np.linalg.norm(np.gradient(ego_xy, DT, axis=0)[0])), 1.0)
+        braking = np.minimum(times, 2.0)
+        ego_xy, ego_h = path.at_arc(v0 * (braking - braking**2 / 4.0))
+    elif variant == "reverse":
+        ego_xy, ego_h = path.at_arc(path.arc_at_time(end) - REVERSE_SPEED * times)
+    elif variant == "jerky":
+        ego_xy, ego_h = path.at_arc(mean_speed * (times + 0.12 * np.sin(2 * np.pi * times)))
+    elif variant == "lead":
+        arc = LEAD_GAP_M + 0.25 * mean_speed * times
+        boxes, velocity = object_on_path(path, arc, (4.6, 1.9, 1.6))
+        agents = with_object(agents, "lead_vehicle", "vehicle", boxes, velocity)
+    elif variant == "cone":
+        boxes, _ = object_on_path(path, np.full(len(times), LEAD_GAP_M), (0.5, 0.5, 0.8))
+        agents = with_object(agents, "cone", "traffic_cone", boxes, np.zeros((len(times), 2)))
+    return rollout(log, times, ego_xy, ego_h, agents=agents, name=variant)

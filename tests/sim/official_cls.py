@@ -2,9 +2,12 @@
 devkit's python).
 
     python official_cls.py MAPS_ROOT HISTORY.npz [HISTORY.npz ...]
+    python official_cls.py --config
 
-prints ``{history path: {"metrics": {name: score}, "statistics": {name: value}, "score": s}}``
-as JSON. Each :class:`~artemis.sim.history.RolloutHistory` becomes nuPlan's
+prints ``{history path: {"metrics": {name: score}, "statistics": {name: value}, "score": s,
+"aggregator": {name: column}, "off_drivable_steps": n}}`` as JSON; ``--config`` prints the
+devkit's metric parameters (its yamls), the aggregators' weights and multipliers, and the
+constants its functions take as defaults. Each :class:`~artemis.sim.history.RolloutHistory` becomes nuPlan's
 ``SimulationHistory``: ``EgoState.build_from_rear_axle`` with the Pacifica's parameters per step,
 ``DetectionsTracks`` of ``Agent`` (vehicles, pedestrians, bicycles) and ``StaticObject`` (the
 other categories), ``TrafficLightStatusData``, the map from nuPlan's map factory on our
@@ -21,6 +24,7 @@ module stands in, and the bridge never writes the file.
 from __future__ import annotations
 
 import importlib.util
+import inspect
 import json
 import math
 import os
@@ -33,7 +37,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import nuplan
 import pandas
 from nuplan.common.actor_state.agent import Agent
 from nuplan.common.actor_state.ego_state import EgoState
@@ -46,6 +49,11 @@ from nuplan.common.actor_state.tracked_objects_types import AGENT_TYPES, Tracked
 from nuplan.common.actor_state.vehicle_parameters import get_pacifica_parameters
 from nuplan.common.maps.maps_datatypes import TrafficLightStatusData, TrafficLightStatusType
 from nuplan.common.maps.nuplan_map.map_factory import get_maps_api
+from nuplan.planning.metrics.evaluation_metrics.common import (
+    no_ego_at_fault_collisions,
+    time_to_collision_within_bound,
+)
+from nuplan.planning.metrics.utils import state_extractors
 
 if importlib.util.find_spec("pyarrow") is None:
     sys.modules["pyarrow"] = types.ModuleType("pyarrow")
@@ -57,11 +65,13 @@ from nuplan.planning.metrics.aggregator.weighted_average_metric_aggregator impor
 from nuplan.planning.metrics.metric_dataframe import MetricStatisticsDataFrame
 from nuplan.planning.metrics.metric_engine import construct_dataframe
 from nuplan.planning.scenario_builder.abstract_scenario import AbstractScenario
+from nuplan.planning.script.builders import metric_builder
 from nuplan.planning.script.builders.metric_builder import build_metrics_engines
 from nuplan.planning.simulation.history.simulation_history import (
     SimulationHistory,
     SimulationHistorySample,
 )
+from nuplan.planning.simulation.observation.idm import utils as idm_utils
 from nuplan.planning.simulation.observation.observation_type import DetectionsTracks
 from nuplan.planning.simulation.simulation_time_controller.simulation_iteration import (
     SimulationIteration,
@@ -71,14 +81,10 @@ from omegaconf import OmegaConf
 
 from artemis.sim.history import RolloutHistory
 
-CONFIG = Path(nuplan.__file__).parent / "planning" / "script" / "config"
+CONFIG = Path(metric_builder.__file__).resolve().parents[1] / "config"
 METRIC_SET = CONFIG / "common" / "simulation_metric" / "simulation_closed_loop_reactive_agents.yaml"
-AGGREGATOR = (
-    CONFIG
-    / "simulation"
-    / "metric_aggregator"
-    / "closed_loop_reactive_agents_weighted_average.yaml"
-)
+AGGREGATORS = CONFIG / "simulation" / "metric_aggregator"
+AGGREGATOR = AGGREGATORS / "closed_loop_reactive_agents_weighted_average.yaml"
 # Our histories start at 0 s; nuPlan's timestamps are absolute (a falsy 0 would matter to
 # SpeedLimitViolationExtractor), so they are shifted by a log-like start.
 START_US = 1_600_000_000_000_000
@@ -321,7 +327,7 @@ def score(path: Path, maps_root: str) -> dict[str, Any]:
         output = Path(tmp)
         (engine,) = build_metrics_engines(metric_config(output), [scenario]).values()
         metric_files = engine.compute(sim_history, scenario, PLANNER)
-        metrics, statistics = {}, {}
+        metrics, statistics, off_steps = {}, {}, None
         for files in metric_files.values():
             for metric_file in files:
                 for result in metric_file.metric_statistics:
@@ -329,16 +335,74 @@ def score(path: Path, maps_root: str) -> dict[str, Any]:
                         metrics[result.name] = float(result.metric_score)
                     for stat in result.statistics:
                         statistics[stat.name] = _plain(stat.value)
+                    if result.name == "corners_in_drivable_area":
+                        off_steps = sum(v == 0.0 for v in result.time_series.values)
         row = aggregate(metric_files, scenario.scenario_name, output)
     return {
         "metrics": metrics,
         "statistics": statistics,
         "score": _plain(row["score"]),
         "aggregator": {k: _plain(v) for k, v in row.items() if k in metrics},
+        "off_drivable_steps": off_steps,
+    }
+
+
+def _default(function: Any, parameter: str) -> Any:
+    return inspect.signature(function).parameters[parameter].default
+
+
+def devkit_config() -> dict[str, Any]:
+    """The metric yamls' parameters, both aggregators, and the functions' default constants."""
+    levels = OmegaConf.to_container(metric_config(Path("."))["simulation_metric"])
+    metrics = {
+        spec["name"]: {
+            k: v for k, v in spec.items() if not k.startswith("_") and k != "required_metrics"
+        }
+        for level in levels.values()
+        for spec in level.values()
+    }
+    aggregators = {}
+    for kind in ("nonreactive", "reactive"):
+        (spec,) = OmegaConf.load(
+            AGGREGATORS / f"closed_loop_{kind}_agents_weighted_average.yaml"
+        ).values()
+        aggregators[kind] = {
+            "metric_weights": dict(spec["metric_weights"]),
+            "multiple_metrics": list(spec["multiple_metrics"]),
+        }
+    vehicle = get_pacifica_parameters()
+    return {
+        "metrics": metrics,
+        "aggregators": aggregators,
+        "defaults": {
+            "collision_stopped_speed": _default(
+                no_ego_at_fault_collisions._get_collision_type, "stopped_speed_threshold"
+            ),
+            "track_stopped_speed": _default(idm_utils.is_track_stopped, "stopped_speed_threshhold"),
+            "ttc_stopped_speed": _default(
+                time_to_collision_within_bound.compute_time_to_collision, "stopped_speed_threshold"
+            ),
+            "ahead_angle_deg": _default(idm_utils.is_agent_ahead, "angle_tolerance"),
+            "behind_angle_deg": _default(idm_utils.is_agent_behind, "angle_tolerance"),
+            "accel_window": _default(state_extractors.extract_ego_acceleration, "window_length"),
+            "jerk_window": _default(state_extractors.extract_ego_jerk, "window_length"),
+            "yaw_window": _default(state_extractors.approximate_derivatives, "window_length"),
+            "decimals": _default(state_extractors.extract_ego_acceleration, "decimals"),
+            "vehicle": {
+                "width": vehicle.width,
+                "front_length": vehicle.front_length,
+                "rear_length": vehicle.rear_length,
+                "wheel_base": vehicle.wheel_base,
+                "rear_axle_to_center": vehicle.rear_axle_to_center,
+            },
+        },
     }
 
 
 def main(argv: list[str]) -> None:
+    if argv == ["--config"]:
+        json.dump(devkit_config(), sys.stdout)
+        return
     maps_root, *paths = argv
     json.dump({p: score(Path(p), maps_root) for p in paths}, sys.stdout)
 
