@@ -125,7 +125,7 @@ class _SensorWriter:
         for name in (*self.sc.rendered_cameras, "MergedPointCloud") if self.sensors else ():
             (self.blob_root / log_name / name).mkdir(parents=True, exist_ok=True)
 
-    def cameras(self, kf: Any, names: _LogContext, tok: str) -> dict[str, Any]:
+    def cameras(self, kf: Any, log: _LogContext, tok: str) -> dict[str, Any]:
         """Every camera's log entry; the rendered ones' images are written."""
         sc = self.sc
         if self.sensors:
@@ -138,7 +138,7 @@ class _SensorWriter:
         cams: dict[str, Any] = {}
         for cam_name in CAMERA_NAMES:
             cam = self.rig[cam_name]
-            rel = f"{names.log_name}/{cam_name}/{tok}.jpg"
+            rel = f"{log.log_name}/{cam_name}/{tok}.jpg"
             rendered = cam_name in sc.rendered_cameras
             if self.sensors and rendered:
                 img = render_camera(cam, ground_polys, faces, kf.ego_pose, sc, self.look)
@@ -147,7 +147,7 @@ class _SensorWriter:
                 # sensors=False (logs for scoring only) keeps the paths files would have.
                 "data_path": rel if rendered else None,
                 "sensor2lidar_rotation": cam.rotation.copy(),
-                "sensor2lidar_translation": cam.translation - names.lidar_t,
+                "sensor2lidar_translation": cam.translation - log.lidar_t,
                 "cam_intrinsic": cam.intrinsic.copy(),
                 "distortion": np.zeros(5),
             }
@@ -173,25 +173,25 @@ def write_log(
     ``sensors=False`` writes the pickle only (same content, sensor paths included, no files):
     enough for scoring and for quick checks of the driving, about 10x faster.
     """
-    names = _LogContext.of(sim, ident, config)
+    log = _LogContext.of(sim, ident, config)
     log_dir = data_root / "navsim_logs" / ident.split
     log_dir.mkdir(parents=True, exist_ok=True)
     writer = _SensorWriter(sim, config, data_root / "sensor_blobs" / ident.split, sensors, rng)
-    writer.make_dirs(names.log_name)
+    writer.make_dirs(log.log_name)
     true_cmd = [route_command(sim.plan.path, kf.ego_pose, config.command) for kf in sim.keyframes]
     commands, mask = noisy_commands(true_cmd, config.command, rng)
     frames = []
     for k, kf in enumerate(sim.keyframes):
-        tok = names.tokens[k]
-        cams = writer.cameras(kf, names, tok)
-        lidar_rel = f"{names.log_name}/MergedPointCloud/{tok}.pcd"
+        tok = log.tokens[k]
+        cams = writer.cameras(kf, log, tok)
+        lidar_rel = f"{log.log_name}/MergedPointCloud/{tok}.pcd"
         writer.lidar(kf, lidar_rel, rng)
-        frames.append(_frame(names, k, kf, commands[k], cams, lidar_rel))
-    with open(log_dir / f"{names.log_name}.pkl", "wb") as fh:
+        frames.append(_frame(log, k, kf, commands[k], cams, lidar_rel))
+    with open(log_dir / f"{log.log_name}.pkl", "wb") as fh:
         pickle.dump(frames, fh, protocol=4)
     return {
-        "log_name": names.log_name,
-        "tokens": names.tokens,
+        "log_name": log.log_name,
+        "tokens": log.tokens,
         "true_commands": true_cmd,
         "commands": commands,
         "disagree": mask.tolist(),
@@ -199,28 +199,28 @@ def write_log(
 
 
 def _frame(
-    names: _LogContext, k: int, kf: Any, command: int, cams: dict[str, Any], lidar_rel: str
+    log: _LogContext, k: int, kf: Any, command: int, cams: dict[str, Any], lidar_rel: str
 ) -> dict[str, Any]:
     """One OpenScene frame dict, keys in the order of the reference pickles."""
     ex, ey, eh = kf.ego_pose
     ego_R = Quaternion(_quat(eh)).rotation_matrix
     ego_t = np.array([ex, ey, 0.0])
-    lidar_t, tokens, ident = names.lidar_t, names.tokens, names.ident
+    lidar_t, tokens, ident = log.lidar_t, log.tokens, log.ident
     anns = _anns(kf, (ex, ey, eh), ident)
     v, a = kf.speed, kf.accel
     return {
         "token": tokens[k],
         "frame_idx": k,
         "timestamp": int(
-            BASE_TIME_US + int(token("t", names.log_name), 16) % 10**12 + round(kf.t * 1e6)
+            BASE_TIME_US + int(token("t", log.log_name), 16) % 10**12 + round(kf.t * 1e6)
         ),
-        "log_name": names.log_name,
-        "log_token": names.log_token,
+        "log_name": log.log_name,
+        "log_token": log.log_token,
         "scene_name": f"log-{ident.index:04d}-scene-0000",
-        "scene_token": names.scene_token,
+        "scene_token": log.scene_token,
         "map_location": ident.location,
-        "vehicle_name": names.log_name.split("_")[1],
-        "roadblock_ids": list(names.route),
+        "vehicle_name": log.log_name.split("_")[1],
+        "roadblock_ids": list(log.route),
         "traffic_lights": [(int(c), bool(r)) for c, r in kf.lights],
         "driving_command": one_hot(command),
         "ego2global_translation": ego_t,
