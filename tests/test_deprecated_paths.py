@@ -12,7 +12,6 @@ MOVED = {
     "artemis.model.evaluate": ("artemis.evaluate", "main"),
     "artemis.model.forward": ("artemis.model.forward_cli", "main"),
     "artemis.world.scoring.geometry": ("artemis.world.scoring.states", "box_polygon"),
-    "artemis.world.synthetic.geometry": ("artemis.world.synthetic.polylines", "arc_length"),
 }
 
 
