@@ -190,3 +190,23 @@ def test_a_service_that_dies_mid_run_fails_the_rest_cleanly(root: Path, tmp_path
     assert [r["status"] for r in rows[1:]] == ["failed", "failed"]
     assert all(r["reason"] for r in rows[1:])
     assert len(read_results(tmp_path / "run")) == 3
+
+
+def test_ray_runs_the_rollouts_like_one_process(root: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="Ray is the sim extra; pip install 'artemis-planner[sim]'")
+    scenarios = scenario_refs(root)[:2]
+    spec = _spec("constant-velocity")
+    local = execute(
+        prepare_run(tmp_path / "a", spec, scenarios, ["reactive"]), spec, tmp_path / "a"
+    )
+    on_ray = execute(
+        prepare_run(tmp_path / "b", spec, scenarios, ["reactive"]),
+        spec,
+        tmp_path / "b",
+        workers=2,
+        engine="ray",
+    )
+    assert sorted(r["scenario_id"] for r in on_ray) == sorted(r["scenario_id"] for r in local)
+    by_id = {r["scenario_id"]: r for r in on_ray}
+    assert all(row["metrics"] == by_id[row["scenario_id"]]["metrics"] for row in local)
+    assert len(list((tmp_path / "b" / "rollouts").glob("*.json"))) == 2
