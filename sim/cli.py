@@ -4,6 +4,8 @@
       list the closed-loop scenarios (or a stratified draw of N), with layout and manoeuvre
   artemis sim run --data D --split S --planner SPEC --out DIR [--scenarios N] ...
       drive SPEC through them, with reactive and non-reactive traffic, and score CLS-R / CLS-NR
+  artemis sim picture --run DIR --scenario ID --traffic T --out FILE.gif | FILE.png --filmstrip
+      draw one rollout of a run: an animated bird's-eye view (GIF), or a filmstrip (PNG)
 
 Planner specs: expert, log-replay, constant-velocity, constant-turn-rate, pdm-closed,
 ego-mlp[:SPLIT], bundle:DIR, checkpoint:FILE, url:http://HOST:PORT. A rerun into the same
@@ -23,6 +25,7 @@ from typing import Any
 from artemis.sim.history import ScenarioRef
 from artemis.sim.latency import Latency
 from artemis.sim.loop import TRAFFIC, LoopConfig
+from artemis.sim.pictures import EVERY, PANELS, VIEW_M, draw_run_rollout
 from artemis.sim.planners import PlannerSpec, PlannerSpecError, parse_planner_spec
 from artemis.sim.report import summarise, summary_table
 from artemis.sim.runner import ENGINES, RunFolderError, RunSpec, execute, prepare_run, read_results
@@ -69,6 +72,24 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--timeout-s", type=float, default=30.0, help="url planners: per call")
     run.add_argument("--no-histories", action="store_true", help="keep the scores only")
     run.add_argument("--no-progress", action="store_true")
+    picture = sub.add_parser("picture", help="draw one rollout of a run (GIF or filmstrip PNG)")
+    picture.add_argument("--run", type=Path, required=True, help="a run folder of artemis sim run")
+    picture.add_argument("--scenario", required=True, help="scenario id (LOG@FRAME)")
+    picture.add_argument("--traffic", choices=TRAFFIC, default="reactive", help="which rollout")
+    picture.add_argument(
+        "--out", type=Path, required=True, help="FILE.gif, or FILE.png with --filmstrip"
+    )
+    picture.add_argument("--filmstrip", action="store_true", help="panels side by side (PNG)")
+    picture.add_argument(
+        "--panels", type=int, default=PANELS, help="filmstrip: evenly spaced panels"
+    )
+    picture.add_argument(
+        "--times", default=None, help="filmstrip: the panels' times instead (s, comma-separated)"
+    )
+    picture.add_argument(
+        "--every", type=int, default=EVERY, help="animation: every N-th 10 Hz tick"
+    )
+    picture.add_argument("--view-m", type=float, default=VIEW_M, help="width of the view (m)")
     return p
 
 
@@ -168,9 +189,31 @@ def _run(args: argparse.Namespace) -> int:
     return 0 if not summary["failed"] else 1
 
 
+def _picture(args: argparse.Namespace) -> int:
+    try:
+        times = [float(t) for t in args.times.split(",")] if args.times else None
+    except ValueError:
+        raise ValueError(f"--times {args.times!r}: seconds, comma-separated") from None
+    out = draw_run_rollout(
+        args.run,
+        args.scenario,
+        args.traffic,
+        args.out,
+        filmstrip=args.filmstrip,
+        every=args.every,
+        panels=args.panels,
+        times=times,
+        view_m=args.view_m,
+    )
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.command == "picture":
+            return _picture(args)
         return _list(args) if args.command == "scenarios" else _run(args)
     except (PlannerSpecError, RunFolderError, ValueError) as exc:
         print(f"artemis sim: {exc}", file=sys.stderr)

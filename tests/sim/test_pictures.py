@@ -1,5 +1,5 @@
-"""Pictures of closed-loop rollouts (sim/pictures.py, sim/charts.py, sim/infractions.py), on
-real rollouts of a small generated split."""
+"""Pictures of closed-loop rollouts (sim/pictures.py, sim/charts.py, sim/infractions.py) and
+``artemis sim picture``, on real rollouts of a small generated split."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import pytest
 from PIL import Image
 
 from artemis.sim.charts import LATENCY_PX, SCATTER_PX, latency_curve, pdms_cls_scatter
+from artemis.sim.cli import main
 from artemis.sim.history import RolloutHistory, ScenarioRef
 from artemis.sim.infractions import find_infractions
 from artemis.sim.latency import Latency
@@ -25,6 +26,7 @@ from artemis.sim.pictures import (
     write_filmstrip,
 )
 from artemis.sim.planners import build_planner, parse_planner_spec
+from artemis.sim.runner import RunSpec, execute, prepare_run
 from artemis.world.scenarios import list_closed_loop
 from artemis.world.scoring.states import HEADING, X, Y, to_global
 from artemis.world.synthetic.config import WorldConfig
@@ -149,3 +151,47 @@ def test_charts(tmp_path: Path) -> None:
         latency_curve([(0, 62.0, 56.0, 68.0)], tmp_path / "bad.png")
     with pytest.raises(PictureError, match="no planners"):
         pdms_cls_scatter([], tmp_path / "bad.png")
+
+
+def _run(out: Path, scenario: ScenarioRef, histories: bool) -> None:
+    spec = RunSpec(
+        parse_planner_spec("constant-velocity"),
+        LoopConfig(replan_hz=2.0, horizon_s=4.0),
+        save_histories=histories,
+    )
+    rows = execute(prepare_run(out, spec, [scenario], ["reactive"]), spec, out)
+    assert [row["status"] for row in rows] == ["ok"]
+
+
+def test_cli_picture(
+    signalled: ScenarioRef, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run = tmp_path / "run"
+    _run(run, signalled, histories=True)
+    base = ["picture", "--run", str(run), "--scenario", signalled.scenario_id]
+    gif, png = tmp_path / "out" / "r.gif", tmp_path / "out" / "r.png"
+    assert main([*base, "--traffic", "reactive", "--out", str(gif), "--every", "4"]) == 0
+    with Image.open(gif) as image:
+        assert image.n_frames == len(animation_ticks(41, 4))
+    assert main([*base, "--out", str(png), "--filmstrip", "--times", "0,1,2,4"]) == 0
+    with Image.open(png) as image:
+        assert image.size == filmstrip_size(4)
+    capsys.readouterr()
+
+    def error(*argv: str) -> str:
+        assert main(list(argv)) == 2
+        return capsys.readouterr().err
+
+    unknown = error("picture", "--run", str(run), "--scenario", "nope@000", "--out", str(gif))
+    assert "no rollout of scenario 'nope@000'" in unknown and signalled.scenario_id in unknown
+    assert "no rollout" in error(*base, "--traffic", "non_reactive", "--out", str(gif))
+    assert "not a run folder" in error(
+        "picture", "--run", str(tmp_path), "--scenario", "x", "--out", str(gif)
+    )
+    assert "filmstrip is written as .png" in error(*base, "--out", str(gif), "--filmstrip")
+    assert "ffmpeg" in error(*base, "--out", str(tmp_path / "r.mp4"))
+    bare = tmp_path / "bare"
+    _run(bare, signalled, histories=False)
+    message = error("picture", "--run", str(bare), "--scenario", signalled.scenario_id,
+                    "--out", str(gif))  # fmt: skip
+    assert "--no-histories" in message
