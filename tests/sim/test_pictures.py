@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -190,6 +191,9 @@ def test_cli_picture(
     )
     assert "filmstrip is written as .png" in error(*base, "--out", str(gif), "--filmstrip")
     assert "ffmpeg" in error(*base, "--out", str(tmp_path / "r.mp4"))
+    failed = {"scenario_id": "bad@000", "traffic": "reactive", "status": "failed", "reason": "boom"}
+    (run / "rollouts" / "bad@000__reactive.json").write_text(json.dumps(failed))
+    assert "the rollout failed (boom)" in error(*base[:-1], "bad@000", "--out", str(gif))
     bare = tmp_path / "bare"
     _run(bare, signalled, histories=False)
     message = error("picture", "--run", str(bare), "--scenario", signalled.scenario_id,
