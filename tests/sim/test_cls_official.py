@@ -10,6 +10,9 @@ its weighted-average aggregator. Every scored metric and the scenario score must
 counts, the comfort signals' max/min/mean/p90, the corners' drivable-area series) too, and
 ``CLSConfig`` must hold the devkit's parameters.
 
+The same holds on real closed-loop rollouts of the simulator (``artemis.sim.loop``): the expert
+and constant velocity, non-reactive and reactive, on the same split.
+
 Every metric of the devkit's closed-loop set runs on our data, so none is left out. Two report
 fields have no devkit counterpart and are not compared: ``red_light_runs`` (our definition;
 nuPlan's closed-loop score has no traffic-light metric) and ``route_completion``, which is
@@ -31,6 +34,7 @@ import numpy as np
 import pytest
 from histories import VARIANTS, build_history, generated_logs, read_log
 
+from artemis.sim.history import ScenarioRef
 from artemis.sim.metrics import MULTIPLIERS, WEIGHTED, CLSConfig, score_rollout
 from artemis.sim.metrics_comfort import COMFORT_METRICS
 from artemis.world.synthetic.config import WorldConfig
@@ -48,6 +52,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.skipif(not PYTHON, reason=SKIP_REASO
 BRIDGE = Path(__file__).resolve().parent / "official_cls.py"
 SPLIT, LOGS, SEED = "cls_official", 4, 5
 LAYOUTS = {"merge": 1.0, "cross": 1.0, "t_junction": 1.0, "roundabout": 1.0}
+LOOP_PLANNERS = ("expert", "constant-velocity")
+LOOP_START_FRAME = 3  # NAVSIM's 1.5 s of history before it
 TOL = 1e-3
 TIMEOUT_S = 1200
 STATISTICS = (
@@ -82,23 +88,57 @@ def _devkit(*args: str, maps_root: Path | None = None) -> dict:
     return json.loads(result.stdout)
 
 
-@pytest.fixture(scope="module")
-def rollouts(tmp_path_factory):
-    """{name: (history, ours, official)} for every variant of every generated log."""
-    root = tmp_path_factory.mktemp("cls_official")
-    world = WorldConfig().with_mix(LAYOUTS, None)
-    list(generate_split(root, SPLIT, LOGS, SEED, world, sensors=False))
-    histories = {}
-    for log_name in generated_logs(root, SPLIT):
-        log = read_log(root, SPLIT, log_name)
-        for variant in VARIANTS:
-            histories[f"{log_name}_{variant}"] = build_history(log, variant)
-    paths = {name: str(h.save(root / "histories" / f"{name}.npz")) for name, h in histories.items()}
+def _score_both(root: Path, histories: dict) -> dict:
+    """{name: (history, ours, official)}, the devkit run once on all of them."""
+    folder = root / "histories"
+    paths = {name: str(h.save(folder / f"{name}.npz")) for name, h in histories.items()}
     official = _devkit(str(root / "maps"), *paths.values(), maps_root=root / "maps")
     return {
         name: (history, score_rollout(history), official[paths[name]])
         for name, history in histories.items()
     }
+
+
+@pytest.fixture(scope="module")
+def world_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("cls_official")
+    world = WorldConfig().with_mix(LAYOUTS, None)
+    list(generate_split(root, SPLIT, LOGS, SEED, world, sensors=False))
+    return root
+
+
+@pytest.fixture(scope="module")
+def rollouts(world_root):
+    """Every variant of every generated log."""
+    histories = {}
+    for log_name in generated_logs(world_root, SPLIT):
+        log = read_log(world_root, SPLIT, log_name)
+        for variant in VARIANTS:
+            histories[f"{log_name}_{variant}"] = build_history(log, variant)
+    return _score_both(world_root, histories)
+
+
+@pytest.fixture(scope="module")
+def loop_rollouts(world_root):
+    """The simulator's own rollouts of ``LOOP_PLANNERS``, both kinds of traffic."""
+    loop = pytest.importorskip("artemis.sim.loop")
+    planners = pytest.importorskip("artemis.sim.planners")
+    histories = {}
+    for log_name in generated_logs(world_root, SPLIT):
+        log = read_log(world_root, SPLIT, log_name)
+        scenario = ScenarioRef(str(world_root), SPLIT, log_name, LOOP_START_FRAME, log.map_location)
+        for name in LOOP_PLANNERS:
+            planner = (
+                None
+                if name == "expert"
+                else planners.build_planner(planners.parse_planner_spec(name), world_root, SPLIT)
+            )
+            for traffic in ("non_reactive", "reactive"):
+                config = loop.LoopConfig(traffic=traffic)
+                histories[f"{log_name}_{name}_{traffic}"] = loop.run_rollout(
+                    scenario, planner, config, name
+                )
+    return _score_both(world_root, histories)
 
 
 def _close(ours: float | None, theirs: float | None, tol: float = TOL) -> bool:
@@ -113,7 +153,7 @@ def _value(statistic: float | bool | None) -> float | None:
     return None if statistic is None else float(statistic)
 
 
-def test_every_metric_and_score_matches(rollouts):
+def _metric_mismatches(rollouts: dict) -> list:
     bad = []
     for name, (_, ours, official) in rollouts.items():
         assert set(official["metrics"]) == {*MULTIPLIERS, *WEIGHTED}, name
@@ -123,7 +163,18 @@ def test_every_metric_and_score_matches(rollouts):
             assert official["aggregator"][metric] == value, (name, metric)
         if not _close(ours.score, official["score"]):
             bad.append((name, "score", ours.score, official["score"]))
+    return bad
+
+
+def test_every_metric_and_score_matches(rollouts):
+    bad = _metric_mismatches(rollouts)
     assert not bad, bad
+
+
+def test_simulator_rollouts_match(loop_rollouts):
+    bad = _metric_mismatches(loop_rollouts)
+    assert not bad, bad
+    assert len({(h.planner, h.traffic) for h, _, _ in loop_rollouts.values()}) == 4
 
 
 def test_statistics_match(rollouts):
