@@ -48,6 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--url", help="base URL of a running artemis service")
     p.add_argument("--workers", type=int, default=1, help="scoring processes")
     p.add_argument("--max-tokens", type=int, default=None, help="score the first N tokens")
+    p.add_argument(
+        "--tokens",
+        type=Path,
+        default=None,
+        help="score only these tokens: a file with one per line (e.g. closed-loop start frames)",
+    )
     p.add_argument("--cache", type=Path, default=None, help="metric cache folder (reused)")
     p.add_argument("--train-split", default=None, help="ego-mlp training split (default --split)")
     p.add_argument("--api-key", default=None, help="--url: API key")
@@ -179,6 +185,22 @@ def _model_planner(
     return TrajectoriesPlanner(poses, ScoringConfig(), source=name, name=name)
 
 
+def only_tokens(tasks: list[tuple[str, str]], path: Path) -> list[tuple[str, str]]:
+    """The (log, token) tasks of the tokens listed in ``path``, in the split's order; a listed
+    token the split lacks is an error."""
+    wanted = [line.strip() for line in Path(path).read_text().splitlines() if line.strip()]
+    if not wanted:
+        raise ValueError(f"{path}: lists no token")
+    known = {token for _, token in tasks}
+    missing = [t for t in wanted if t not in known]
+    if missing:
+        raise ValueError(
+            f"{path}: {len(missing)} token(s) are not scored scenes of the split: {missing[:10]}"
+        )
+    keep = set(wanted)
+    return [task for task in tasks if task[1] in keep]
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     config = ScoringConfig()
@@ -196,6 +218,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"artemis eval: {exc}", file=sys.stderr)
             return 2
     tasks = select_tokens(args.data, args.split, NAVTEST_FILTER, args.max_tokens)
+    if args.tokens is not None:
+        try:
+            tasks = only_tokens(tasks, args.tokens)
+        except (OSError, ValueError) as exc:
+            print(f"artemis eval: {exc}", file=sys.stderr)
+            return 2
     tokens = [t for _, t in tasks]
     if args.planner in BUILTIN:
         planner = builtin_planner(args.planner, config)

@@ -134,3 +134,18 @@ def test_eval_cli_checkpoint_plans_with_the_model(data_with_sensors, tmp_path):
         main([*argv, "--force-expert", "9"])
     planner_argv = ["--data", str(data_with_sensors), "--split", "mini", "--out", str(forced)]
     assert main([*planner_argv, "--planner", "human", "--force-expert", "1"]) == 2
+
+
+def test_eval_cli_scores_only_the_listed_tokens(navsim_micro, tmp_path, capsys):
+    loader = SceneLoader(navsim_micro, "mini", NAVTEST_FILTER)
+    chosen = [loader.tokens[1], loader.tokens[3]]
+    (tmp_path / "tokens.txt").write_text("\n".join(chosen) + "\n")
+    args = ["--data", str(navsim_micro), "--split", "mini", "--no-progress"]
+    out = tmp_path / "out"
+    listed = ["--tokens", str(tmp_path / "tokens.txt")]
+    assert main([*args, "--out", str(out), "--planner", "constant-velocity", *listed]) == 0
+    assert sorted(json.loads((out / "results.json").read_text())["tokens"]) == sorted(chosen)
+    (tmp_path / "bad.txt").write_text("not-a-token\n")
+    bad = ["--tokens", str(tmp_path / "bad.txt")]
+    assert main([*args, "--out", str(tmp_path / "o2"), "--planner", "human", *bad]) == 2
+    assert "not scored scenes of the split" in capsys.readouterr().err
