@@ -13,6 +13,7 @@ as JSON instead. ``experts``, ``model`` and ``health`` print JSON.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import sys
@@ -130,8 +131,17 @@ def _write(text: str) -> int:
     return 0
 
 
+PLOT_EXTRA_MISSING = (
+    "artemis-client: --plot needs matplotlib, the SDK's plot extra: "
+    "pip install 'artemis-client[plot]' (in this repository `make demo` adds it to .venv-serve)"
+)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if getattr(args, "plot", None) and importlib.util.find_spec("matplotlib") is None:
+        print(PLOT_EXTRA_MISSING, file=sys.stderr)
+        return 2
     client = ArtemisClient(
         args.url,
         api_key=args.api_key,
