@@ -78,7 +78,7 @@ def _scenes(loader: SceneLoader, tokens: Sequence[str]) -> Iterator[list[Scene]]
         yield [loader.get_scene(t) for t in tokens[i : i + MODEL_BATCH]]
 
 
-def _checkpoint_planner(
+def checkpoint_planner(
     path: Path, force_expert: int | None = None, routing: dict[str, dict] | None = None
 ) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
     """The PyTorch model; ``routing`` (when given) collects each token's top-k and weights."""
@@ -119,7 +119,7 @@ def _checkpoint_planner(
     return plan, name
 
 
-def _bundle_planner(path: Path) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
+def bundle_planner(path: Path) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
     from artemis.model.data.cache import compute_features
     from artemis.service.runtime import PlannerRuntime
 
@@ -133,7 +133,7 @@ def _bundle_planner(path: Path) -> tuple[Callable[[list[Scene]], np.ndarray], st
     return plan, f"bundle:{runtime.manifest.name}"
 
 
-def _url_planner(client: Any) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
+def url_planner(client: Any) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
     """Plans through a running service with ``client`` (an ``ArtemisClient``)."""
     from artemis_client.builders import CAMERAS, PlanRequestBuilder
 
@@ -153,14 +153,27 @@ def _url_planner(client: Any) -> tuple[Callable[[list[Scene]], np.ndarray], str]
     return plan, f"url:{client.settings.base_url}"
 
 
-def _ego_mlp(args: argparse.Namespace, tokens: Sequence[str]) -> TrajectoriesPlanner:
+def ego_mlp_planner(
+    data_root: Path, train_split: str
+) -> tuple[Callable[[list[Scene]], np.ndarray], str]:
+    """The ego-status MLP trained on ``train_split``'s tokens, planning any scenes."""
     from artemis.model.baselines import predict, train_ego_mlp
 
-    train_split = args.train_split or args.split
-    train = SceneLoader(args.data, train_split, NAVTEST_FILTER)
+    train = SceneLoader(data_root, train_split, NAVTEST_FILTER)
     model = train_ego_mlp([train.get_scene(t) for t in train.tokens])
+
+    def plan(scenes: list[Scene]) -> np.ndarray:
+        poses = predict(model, scenes)
+        return np.stack([poses[scene.token] for scene in scenes])
+
+    return plan, f"ego-mlp:{train_split}"
+
+
+def _ego_mlp(args: argparse.Namespace, tokens: Sequence[str]) -> TrajectoriesPlanner:
+    plan, _ = ego_mlp_planner(args.data, args.train_split or args.split)
     test = SceneLoader(args.data, args.split, NAVTEST_FILTER)
-    poses = predict(model, [test.get_scene(t) for t in tokens])
+    scenes = [test.get_scene(t) for t in tokens]
+    poses = dict(zip(tokens, plan(scenes))) if scenes else {}
     return TrajectoriesPlanner(poses, ScoringConfig(), source="ego-mlp", name="ego-mlp")
 
 
@@ -169,14 +182,14 @@ def _model_planner(
 ) -> TrajectoriesPlanner:
     with contextlib.ExitStack() as stack:
         if args.checkpoint is not None:
-            plan, name = _checkpoint_planner(args.checkpoint, args.force_expert, routing)
+            plan, name = checkpoint_planner(args.checkpoint, args.force_expert, routing)
         elif args.bundle is not None:
-            plan, name = _bundle_planner(args.bundle)
+            plan, name = bundle_planner(args.bundle)
         else:
             from artemis_client import ArtemisClient
 
             client = stack.enter_context(ArtemisClient(args.url, api_key=args.api_key))
-            plan, name = _url_planner(client)
+            plan, name = url_planner(client)
         loader = SceneLoader(args.data, args.split, NAVTEST_FILTER)
         poses: dict[str, np.ndarray] = {}
         for scenes in _scenes(loader, tokens):

@@ -149,21 +149,6 @@ class _BatchPlanner:
             close()
 
 
-def _ego_mlp(split: str, data_root: Path) -> _BatchPlanner:
-    from artemis.model.baselines import predict, train_ego_mlp
-    from artemis.world.navsim.scene import SceneLoader
-    from artemis.world.scoring.evaluate import NAVTEST_FILTER
-
-    train = SceneLoader(data_root, split, NAVTEST_FILTER)
-    model = train_ego_mlp([train.get_scene(t) for t in train.tokens])
-
-    def plan(scenes: list[Scene]) -> np.ndarray:
-        poses = predict(model, scenes)
-        return np.stack([poses[s.token] for s in scenes])
-
-    return _BatchPlanner(f"ego-mlp:{split}", plan, needs_sensors=False)
-
-
 def build_planner(
     spec: PlannerSpec,
     data_root: Path,
@@ -183,16 +168,17 @@ def build_planner(
     if spec.kind == "pdm-closed":
         return _PDMClosed()
     if spec.kind == "ego-mlp":
-        return _ego_mlp(spec.argument or split, data_root)
+        plan, name = evaluate.ego_mlp_planner(data_root, spec.argument or split)
+        return _BatchPlanner(name, plan, needs_sensors=False)
     if spec.kind == "bundle":
-        plan, name = evaluate._bundle_planner(Path(spec.argument))
+        plan, name = evaluate.bundle_planner(Path(spec.argument))
         return _BatchPlanner(name, plan)
     if spec.kind == "checkpoint":
-        plan, name = evaluate._checkpoint_planner(Path(spec.argument))
+        plan, name = evaluate.checkpoint_planner(Path(spec.argument))
         return _BatchPlanner(name, plan)
     from artemis_client import ArtemisClient
 
     stack = contextlib.ExitStack()
     client = stack.enter_context(ArtemisClient(spec.argument, api_key=api_key, timeout_s=timeout_s))
-    plan, name = evaluate._url_planner(client)
+    plan, name = evaluate.url_planner(client)
     return _BatchPlanner(name, plan, closers=[stack.close])

@@ -33,15 +33,22 @@ FORBIDDEN = (
     ),
     Rule(
         "core",
-        ("artemis.model", "artemis.export", "artemis.service", "artemis.world", "artemis_client"),
+        (
+            "artemis.model",
+            "artemis.export",
+            "artemis.service",
+            "artemis.world",
+            "artemis.sim",
+            "artemis_client",
+        ),
         "core is the bottom layer: every other layer imports it, so it imports none of them",
     ),
     Rule("world", ("torch",), "the world (generation, reading, scoring) runs without torch"),
     Rule(
         "world",
-        ("artemis.model", "artemis.export", "artemis.service", "artemis_client"),
-        "the world is data and scoring: planners reach it from above (artemis eval), it never "
-        "reaches for a model, the exporter or the service",
+        ("artemis.model", "artemis.export", "artemis.service", "artemis.sim", "artemis_client"),
+        "the world is data and scoring: planners reach it from above (artemis eval, artemis "
+        "sim), it never reaches for a model, the exporter, the service or the simulator",
     ),
     Rule(
         "service",
@@ -50,8 +57,9 @@ FORBIDDEN = (
     ),
     Rule(
         "service",
-        ("artemis.model", "artemis.export"),
-        "the service serves an exported bundle, never the code that trained or exported it",
+        ("artemis.model", "artemis.export", "artemis.sim"),
+        "the service serves an exported bundle, never the code that trained, exported or "
+        "simulates it",
     ),
     Rule(
         "service",
@@ -63,6 +71,12 @@ FORBIDDEN = (
         "service",
         ("artemis_client",),
         "the SDK is the service's client: the server must not depend on what calls it",
+    ),
+    Rule(
+        "sim",
+        ("torch", "artemis.model", "artemis.export"),
+        "artemis sim runs torch-free: a checkpoint planner imports the model lazily through "
+        "artemis eval's planner, inside the function that builds it",
     ),
     Rule(
         "navsim_agent",

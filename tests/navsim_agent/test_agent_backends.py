@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "e2e"))
 
 from service_server import free_port, serve_until_done
 
-from artemis.evaluate import _bundle_planner
+from artemis.evaluate import bundle_planner
 from artemis.evaluate import main as eval_main
 from artemis.navsim_agent.backends import BundleBackend, ServiceBackend
 from artemis.navsim_agent.inputs import CURRENT_FRAME, frame_inputs
@@ -134,7 +134,7 @@ def test_frame_inputs_refuses_malformed_sensors(scenes) -> None:
 
 
 def test_bundle_backend_plans_what_artemis_eval_plans(scenes, bundle_backend) -> None:
-    offline, _ = _bundle_planner(BUNDLE)
+    offline, _ = bundle_planner(BUNDLE)
     expected = offline(scenes)
     for scene, want in zip(scenes, expected):
         got = bundle_backend.plan(frame_inputs(agent_input(scene), bundle_backend.cameras))

@@ -212,3 +212,11 @@ def test_bad_settings_are_refused() -> None:
     with pytest.raises(ValueError, match=">= 0"):
         Latency.parse("-5")
     assert Latency.parse("measured").measured and Latency.parse("250").fixed_s == 0.25
+
+
+def test_the_ego_mlp_drives_from_the_ego_status(root: Path, scenarios: list[ScenarioRef]) -> None:
+    planner = build_planner(parse_planner_spec("ego-mlp"), root, SPLIT)
+    assert planner.name == f"ego-mlp:{SPLIT}" and not planner.needs_sensors
+    history = run_rollout(scenarios[0], planner, LoopConfig(replan_hz=2.0, horizon_s=2.0))
+    assert len(history.plans) == 4
+    assert all(np.isfinite(p.poses).all() and p.poses[-1, 0] > 1.0 for p in history.plans)
