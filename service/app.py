@@ -3,7 +3,8 @@ error handlers, middleware and OpenAPI document.
 
 The pieces live in their own modules: :mod:`.state` (what the routes share, on
 ``app.state.service``), :mod:`.lifecycle` (verify → runtime → warm-up → ready, and shutdown),
-:mod:`.routes` (the module-level router), :mod:`.handlers` (every error as the envelope) and
+:mod:`.routes` (the module-level router), :mod:`.oip_routes` (the Open Inference Protocol v2
+under ``/v2``), :mod:`.handlers` (every error as the envelope) and
 :mod:`.openapi` (the document as the service really behaves).
 """
 
@@ -22,12 +23,20 @@ from artemis.service.middleware import (
     BodyLimitMiddleware,
     RequestContextMiddleware,
 )
+from artemis.service.oip_routes import INFER_PATH
+from artemis.service.oip_routes import router as oip_router
 from artemis.service.openapi import build_openapi
 from artemis.service.routes import router
 from artemis.service.settings import ServiceSettings
 from artemis.service.state import ServiceState
 
 PROTECTED_PATHS = ("/plan", "/experts")
+ROUTERS = (router, oip_router)
+
+
+def is_protected(path: str) -> bool:
+    """Whether ``path`` (or an OpenAPI path template) needs the API key, when one is set."""
+    return path in PROTECTED_PATHS or INFER_PATH.fullmatch(path) is not None
 
 
 def create_app(
@@ -50,19 +59,26 @@ def create_app(
     )
     app.state.service = state
     install_handlers(app)
-    app.include_router(router)
+    for included in ROUTERS:
+        app.include_router(included)
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None or state.planner is None:
-            protected = PROTECTED_PATHS if settings.api_key else ()
-            document = build_openapi(app, state.cameras, settings.max_samples, protected)
+            document = build_openapi(
+                app, state, ROUTERS, is_protected, secured=bool(settings.api_key)
+            )
             if state.planner is None:  # before start-up: the default cameras, not cached
                 return document
             app.openapi_schema = document
         return app.openapi_schema
 
     app.openapi = openapi
-    app.add_middleware(ApiKeyMiddleware, api_key=settings.api_key, protected=PROTECTED_PATHS)
+    app.add_middleware(
+        ApiKeyMiddleware,
+        api_key=settings.api_key,
+        protected=PROTECTED_PATHS,
+        patterns=(INFER_PATH,),
+    )
     app.add_middleware(BodyLimitMiddleware, max_body_bytes=settings.max_body_bytes)
     app.add_middleware(
         RequestContextMiddleware, metrics=state.metrics, retry_after_s=settings.retry_after_s

@@ -1,4 +1,5 @@
-"""The one error type of the service and its envelope ``{"error": {code, message, request_id}}``.
+"""The one error type of the service and its envelopes: ``{"error": {code, message, request_id}}``
+on the native routes, the Open Inference Protocol's ``{"error": message}`` under ``/v2``.
 
 ``ApiError`` subclasses FastAPI's ``HTTPException`` so that an error raised while the body is
 read (the streamed body limit) reaches the envelope handler unchanged. Every message goes
@@ -27,6 +28,8 @@ STATUS_CODES: dict[int, str] = {
     500: "internal",
     503: "unavailable",
 }
+# The Open Inference Protocol's routes (``service/oip_routes.py``): their errors are its form.
+OIP_PREFIX = "/v2"
 # How a start-up refusal of the bundle begins (``artemis serve`` exits 2 on it).
 BAD_BUNDLE = "bad bundle"
 OBJECT_REPR = re.compile(r"<[^<>]{0,200}? at 0x[0-9a-fA-F]+>")
@@ -79,3 +82,16 @@ def error_body(code: str, message: str, request_id: str | None) -> dict[str, dic
 
 def code_for_status(status_code: int) -> str:
     return STATUS_CODES.get(status_code, "error")
+
+
+def is_oip_path(path: str) -> bool:
+    """Whether ``path`` is an Open Inference Protocol route (``/v2`` and below)."""
+    return path == OIP_PREFIX or path.startswith(OIP_PREFIX + "/")
+
+
+def error_payload(path: str, code: str, message: str, request_id: str | None) -> dict[str, object]:
+    """The error body for a request to ``path``: the OIP's ``{"error": message}`` under
+    ``/v2`` (the request id stays in the ``X-Request-ID`` header), the envelope elsewhere."""
+    if is_oip_path(path):
+        return {"error": bounded(message)}
+    return error_body(code, message, request_id)

@@ -1,4 +1,5 @@
-"""Every error the app answers as the envelope ``{"error": {code, message, request_id}}``."""
+"""Every error the app answers as the envelope ``{"error": {code, message, request_id}}``, or
+under ``/v2`` as the Open Inference Protocol's ``{"error": message}``."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from artemis.service.errors import ApiError, code_for_status, error_body
+from artemis.service.errors import ApiError, code_for_status, error_payload
 from artemis.service.logging import LOGGER_NAME
 from artemis.service.middleware import request_id_of
 from artemis.service.parsing import validation_message
@@ -25,8 +26,8 @@ def error_response(
     message: str,
     headers: Mapping[str, str] | None = None,
 ) -> JSONResponse:
-    """The error envelope with the request's id."""
-    body = error_body(code, message, request_id_of(request.scope))
+    """The error body of the request's route (:func:`.errors.error_payload`) with its id."""
+    body = error_payload(request.scope.get("path", ""), code, message, request_id_of(request.scope))
     return JSONResponse(body, status_code=status, headers=headers)
 
 

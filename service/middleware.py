@@ -17,7 +17,7 @@ import uuid
 from collections.abc import Awaitable, Callable, Collection
 from typing import Any
 
-from artemis.service.errors import ApiError, error_body
+from artemis.service.errors import ApiError, error_payload
 from artemis.service.logging import log_access
 from artemis.service.metrics import ServiceMetrics
 
@@ -39,14 +39,16 @@ def request_id_of(scope: Scope) -> str | None:
 
 async def send_error(
     send: Send,
+    scope: Scope,
     status: int,
     code: str,
     message: str,
-    request_id: str | None,
     headers: dict[str, str] | None = None,
 ) -> None:
-    """Answer with the error envelope straight from ASGI."""
-    body = json.dumps(error_body(code, message, request_id)).encode()
+    """Answer with the error body of the request's route straight from ASGI (the envelope, or
+    the OIP's form under ``/v2``)."""
+    payload = error_payload(scope.get("path", ""), code, message, request_id_of(scope))
+    body = json.dumps(payload).encode()
     raw_headers = [
         (b"content-type", b"application/json"),
         (b"content-length", str(len(body)).encode()),
@@ -98,10 +100,10 @@ class RequestContextMiddleware:
                 raise
             await send_error(
                 send_with_id,
+                scope,
                 503,
                 "shutting_down",
                 "the service shut down before this request was answered; retry",
-                request_id,
                 {"retry-after": str(self.retry_after_s), "connection": "close"},
             )
         finally:
@@ -140,18 +142,16 @@ class BodyLimitMiddleware:
             if not declared.isdigit():
                 await send_error(
                     send,
+                    scope,
                     400,
                     "bad_request",
                     "Content-Length is not a number",
-                    request_id_of(scope),
                     {"connection": "close"},
                 )
                 return
             if int(declared) > self.limit:
                 error = BodyTooLarge(self.limit)
-                await send_error(
-                    send, 413, error.code, error.message, request_id_of(scope), error.headers
-                )
+                await send_error(send, scope, 413, error.code, error.message, error.headers)
                 return
         seen = 0
 
@@ -168,15 +168,26 @@ class BodyLimitMiddleware:
 
 
 class ApiKeyMiddleware:
-    """With a key configured, ``protected`` paths need ``Authorization: Bearer <key>``."""
+    """With a key configured, ``protected`` paths, and paths that one of ``patterns`` matches
+    in full, need ``Authorization: Bearer <key>``."""
 
-    def __init__(self, app: ASGIApp, api_key: str | None, protected: Collection[str]) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        api_key: str | None,
+        protected: Collection[str],
+        patterns: Collection[re.Pattern[str]] = (),
+    ) -> None:
         self.app = app
         self.key = api_key.encode() if api_key else None
         self.protected = frozenset(protected)
+        self.patterns = tuple(patterns)
+
+    def is_protected(self, path: str) -> bool:
+        return path in self.protected or any(p.fullmatch(path) for p in self.patterns)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or self.key is None or scope["path"] not in self.protected:
+        if scope["type"] != "http" or self.key is None or not self.is_protected(scope["path"]):
             await self.app(scope, receive, send)
             return
         header = _header(scope, b"authorization") or ""
@@ -185,10 +196,10 @@ class ApiKeyMiddleware:
             reason = "missing" if not header else "invalid"
             await send_error(
                 send,
+                scope,
                 401,
                 "unauthorized",
                 f"Authorization: {reason} bearer token",
-                request_id_of(scope),
                 {"www-authenticate": "Bearer"},
             )
             return

@@ -102,7 +102,8 @@ def validation_message(errors: Sequence[dict[str, Any]]) -> str:
     return message
 
 
-def _validated(model: type[BaseModel], data: Any) -> Any:
+def validated(model: type[BaseModel], data: Any) -> Any:
+    """``data`` validated by ``model``; 422 ``validation_error`` naming the fields."""
     try:
         return model.model_validate(data)
     except ValidationError as exc:
@@ -112,7 +113,7 @@ def _validated(model: type[BaseModel], data: Any) -> Any:
 
 def parse_plan_request(body: bytes) -> PlanRequest:
     """Parse and validate; raises 400/422 ``ApiError`` whose message names the field."""
-    return _validated(PlanRequest, parse_json(body))
+    return validated(PlanRequest, parse_json(body))
 
 
 def _invalid_binary(message: str) -> ApiError:
@@ -141,7 +142,7 @@ def parse_binary_plan_request(body: bytes, length_header: str | None) -> BinaryP
     """Parse and validate a binary body (see the module docstring); 400 for a body that is
     not framed as its header says, 422 for a header that breaks the schema."""
     length = header_length(length_header, len(body))
-    header: PlanBinaryHeader = _validated(PlanBinaryHeader, parse_json(body[:length]))
+    header: PlanBinaryHeader = validated(PlanBinaryHeader, parse_json(body[:length]))
     sizes = [(f"cameras.{name}", part.binary_data_size) for name, part in header.cameras.items()]
     sizes.append(("lidar", header.lidar.binary_data_size))
     announced, present = sum(size for _, size in sizes), len(body) - length

@@ -1,44 +1,43 @@
-"""The HTTP routes, one module-level router; each reads the :class:`.state.ServiceState` from
-``request.app.state`` (as vLLM's OpenAI server does).
+"""The native HTTP routes, one module-level router; each reads the :class:`.state.ServiceState`
+from ``request.app.state`` (as vLLM's OpenAI server does). The Open Inference Protocol's
+``/v2`` routes are :mod:`.oip_routes`.
 
 ``POST /plan`` takes a JSON body or the binary one (``service/parsing.py``) and decides in
 this order, the cheap checks first: ready, Content-Type (415), admission (503, from the
 headers alone), the body within ``read_timeout_s`` (408, 413); then, on an admission worker
 thread and never on the event loop: JSON (400), the strict schema (422), decoding (422),
-planning and the JSON answer. A client that disconnects while its request waits is not
-planned.
+planning and the JSON answer (:mod:`.request_flow`). A client that disconnects while its
+request waits is not planned.
+
+Each route declares the error statuses its handler answers (``responses``); the OpenAPI
+document adds those of the middleware (``service/openapi.py``).
 """
 
 from __future__ import annotations
 
-import asyncio
-import logging
-import time
 from typing import Any
 
 from fastapi import APIRouter, Request
-from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.responses import PlainTextResponse, Response
+from pydantic import BaseModel
 
 from artemis.core.manifest import Manifest
-from artemis.service.errors import ApiError, ClientGone
-from artemis.service.handlers import error_response
-from artemis.service.logging import LOGGER_NAME
-from artemis.service.middleware import CLIENT_CLOSED_STATUS, request_id_of
+from artemis.service.errors import ApiError
 from artemis.service.parsing import (
     BINARY_MEDIA_TYPE,
     HEADER_LENGTH,
     is_binary_media_type,
     is_json_media_type,
 )
-from artemis.service.request_body import DisconnectWatch, read_body
+from artemis.service.request_flow import not_ready, run_admitted
 from artemis.service.schemas import ErrorResponse, HealthResponse, PlanResponse
-from artemis.service.state import ServiceState, state_of
+from artemis.service.state import state_of
 
-log = logging.getLogger(LOGGER_NAME)
 ERROR_DESCRIPTIONS: dict[int, str] = {
     400: "malformed JSON (invalid_json, duplicate keys), a binary body framed otherwise than "
     "its header says (invalid_binary_body) or HTTP framing (bad_request)",
     401: "missing or wrong bearer token (only with ARTEMIS_API_KEY)",
+    404: "no such model: the path names another model or version than the bundle's",
     408: "the body did not arrive within the read timeout (read_timeout)",
     413: "the body exceeds the size limit (body_too_large)",
     415: "Content-Type is neither JSON nor application/octet-stream (unsupported_media_type)",
@@ -48,23 +47,17 @@ ERROR_DESCRIPTIONS: dict[int, str] = {
 }
 
 
-def error_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
-    """OpenAPI ``responses`` for the error statuses a route really answers."""
+def error_responses(
+    *statuses: int, model: type[BaseModel] = ErrorResponse
+) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for the error statuses a route's handler really answers."""
     return {
-        status: {"model": ErrorResponse, "description": ERROR_DESCRIPTIONS[status]}
-        for status in statuses
+        status: {"model": model, "description": ERROR_DESCRIPTIONS[status]} for status in statuses
     }
 
 
-PLAN_ERRORS = error_responses(400, 401, 408, 413, 415, 422, 500, 503)
+PLAN_ERRORS = error_responses(400, 408, 415, 422, 500, 503)
 router = APIRouter()
-
-
-def not_ready(request: Request, state: ServiceState) -> JSONResponse:
-    """503 ``not_ready`` (warming up, or why warm-up failed) with ``Retry-After``."""
-    message = state.warmup_error or "warming up"
-    headers = {"Retry-After": str(state.settings.retry_after_s)}
-    return error_response(request, 503, "not_ready", message, headers)
 
 
 def public_manifest(manifest: Manifest, digest: str) -> dict[str, Any]:
@@ -98,10 +91,7 @@ async def healthz() -> HealthResponse:
 
 
 @router.get(
-    "/readyz",
-    response_model=HealthResponse,
-    responses=error_responses(500, 503),
-    tags=["health"],
+    "/readyz", response_model=HealthResponse, responses=error_responses(503), tags=["health"]
 )
 async def readyz(request: Request) -> Any:
     """Readiness: the bundle is loaded and warmed up."""
@@ -118,50 +108,18 @@ async def plan(request: Request) -> Response:
     if not state.ready.is_set():
         return not_ready(request, state)
     binary = is_binary_body(request)
-    request_id = request_id_of(request.scope) or ""
-    admitted_at = time.perf_counter()
-    try:
-        slot = state.admission.reserve()
-    except ApiError as exc:
-        state.metrics.rejected.labels(reason=exc.code).inc()
-        raise
-    with slot:
-        try:
-            body = await read_body(request.receive, state.settings.read_timeout_s)
-        except ClientGone:
-            state.metrics.abandoned.labels(stage="body").inc()
-            return Response(status_code=CLIENT_CLOSED_STATUS)
-        watch = DisconnectWatch(request.receive)
-        try:
-            future = slot.start(
-                state.plan_blocking,
-                body,
-                request_id,
-                admitted_at,
-                watch.gone,
-                request.headers.get(HEADER_LENGTH),
-                binary,
-            )
-            content = await asyncio.wrap_future(future)
-        except ApiError:
-            raise
-        except ClientGone as gone:
-            state.metrics.abandoned.labels(stage=str(gone)).inc()
-            return Response(status_code=CLIENT_CLOSED_STATUS)
-        except Exception as exc:
-            # The details stay in the log (found by the request id); the client gets none.
-            log.exception("planning failed", extra={"request_id": request_id})
-            raise ApiError(
-                500,
-                "runtime_error",
-                f"planning failed (internal error); see the server log for request {request_id}",
-            ) from exc
-        finally:
-            watch.stop()
+    length = request.headers.get(HEADER_LENGTH)
+
+    def work(body: bytes, request_id: str, admitted_at: float, gone: Any) -> bytes:
+        return state.plan_blocking(body, request_id, admitted_at, gone, length, binary)
+
+    content = await run_admitted(request, state, work)
+    if isinstance(content, Response):
+        return content
     return Response(content, media_type="application/json")
 
 
-@router.get("/experts", tags=["planner"], responses=error_responses(401, 500, 503))
+@router.get("/experts", tags=["planner"], responses=error_responses(500, 503))
 async def experts(request: Request) -> Any:
     """The expert layout and routing statistics since start."""
     state = state_of(request)
@@ -185,7 +143,9 @@ async def model(request: Request) -> Any:
     return {**public_manifest(state.manifest, state.digest), "serving": serving}
 
 
-@router.get("/metrics", tags=["health"], response_class=PlainTextResponse)
+@router.get(
+    "/metrics", tags=["health"], response_class=PlainTextResponse, responses=error_responses(500)
+)
 async def metrics(request: Request) -> Response:
     """Prometheus exposition."""
     service_metrics = state_of(request).metrics

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from fastapi import Request
@@ -20,8 +21,13 @@ from artemis.service.batching import MicroBatcher
 from artemis.service.diagnostics import RoutingDiagnostics
 from artemis.service.errors import ClientGone
 from artemis.service.metrics import ServiceMetrics
-from artemis.service.parsing import parse_binary_plan_request, parse_plan_request
+from artemis.service.parsing import (
+    BinaryPlanRequest,
+    parse_binary_plan_request,
+    parse_plan_request,
+)
 from artemis.service.pipeline import Planner, Runtime
+from artemis.service.schemas import PlanRequest, PlanResponse
 from artemis.service.settings import ServiceSettings
 
 
@@ -56,20 +62,35 @@ class ServiceState:
         decode, plan, serialise. Dropped (``ClientGone``) if its client has left meanwhile.
         ``binary``: the body is the binary encoding, its JSON header
         ``binary_header_length`` bytes long (the request's header, unchecked yet)."""
+
+        def parse() -> PlanRequest | BinaryPlanRequest:
+            if binary:
+                return parse_binary_plan_request(body, binary_header_length)
+            return parse_plan_request(body)
+
+        return (
+            self.respond_blocking(parse, request_id, admitted_at, gone).model_dump_json().encode()
+        )
+
+    def respond_blocking(
+        self,
+        parse: Callable[[], PlanRequest | BinaryPlanRequest],
+        request_id: str,
+        admitted_at: float,
+        gone: threading.Event,
+    ) -> PlanResponse:
+        """One request's plan on an admission worker thread, whatever route and encoding it
+        came by: ``parse`` (the route's parsing and validation), decode, plan (micro-batched
+        where enabled). Dropped (``ClientGone``) if its client has left meanwhile."""
         if gone.is_set():
             raise ClientGone("queued")
-        if binary:
-            request = parse_binary_plan_request(body, binary_header_length)
-        else:
-            request = parse_plan_request(body)
+        request = parse()
         item = self.planner.prepare(request, request_id, admitted_at)
         if gone.is_set():
             raise ClientGone("prepared")
         if self.batcher is None:
-            response = self.planner.run([item])[0]
-        else:
-            response = self.batcher.submit(item).result()
-        return response.model_dump_json().encode()
+            return self.planner.run([item])[0]
+        return self.batcher.submit(item).result()
 
     @property
     def cameras(self) -> tuple[str, ...]:

@@ -3,7 +3,8 @@
 A JSON schema cannot say "these base64 strings decode to JPEG/PNG files of one size" or "the
 LiDAR bytes are a multiple of num_fields×4", so every *positive* ``/plan`` case (what the
 generator believes valid) gets such cameras and points before it is sent; everything else the
-generator produced is kept. Negative cases are sent as generated. Loaded by schemathesis
+generator produced is kept. Negative cases are sent as generated.
+Binary ``/plan`` bodies and ``/v2`` infer requests are made valid by ``fuzz_oip.py``. Loaded by schemathesis
 through ``SCHEMATHESIS_HOOKS=fuzz_hooks`` (see ``fuzz.py``).
 
 One more difference the schema cannot state: JSON Schema counts ``6.0`` as an integer, the
@@ -18,6 +19,7 @@ import io
 import random
 from typing import Any
 
+import fuzz_oip
 import numpy as np
 import schemathesis
 from PIL import Image
@@ -27,6 +29,7 @@ SIZES = ((64, 36), (160, 90), (33, 17), (640, 360))
 ENCODINGS = (("JPEG", "RGB"), ("JPEG", "L"), ("JPEG", "CMYK"), ("PNG", "RGB"), ("PNG", "RGBA"))
 ENCODINGS += (("PNG", "P"), ("PNG", "L"), ("PNG", "I;16"), ("PNG", "1"), ("PNG", "LA"))
 MAX_POINTS = 400
+CAMERAS = ["cam_l0", "cam_f0", "cam_r0"]  # the test bundle's, for bodies built whole
 POINT_RANGE_M = 40.0
 
 
@@ -81,11 +84,25 @@ def make_valid(body: dict[str, Any], seed: str) -> dict[str, Any]:
     return body
 
 
+def _set_binary(case: Any, body: bytes, headers: dict[str, str]) -> None:
+    case.body = body
+    case.headers = {**(case.headers or {}), **headers}
+
+
 @schemathesis.hook
 def map_case(context: Any, case: Any) -> Any:
     meta = case.meta
     positive = meta is not None and meta.generation.mode.is_positive
-    is_plan = case.method.upper() == "POST" and case.path == "/plan"
-    if positive and is_plan and isinstance(case.body, dict):
+    if not positive or case.method.upper() != "POST":
+        return case
+    binary = case.media_type == "application/octet-stream"
+    rng = random.Random(case.id)
+    if case.path == "/plan" and binary:
+        _set_binary(case, *fuzz_oip.binary_plan_body(cameras(CAMERAS, rng), points(6, rng), 6, rng))
+    elif case.path == "/plan" and isinstance(case.body, dict):
         case.body = make_valid(case.body, case.id)
+    elif case.path.endswith("/infer") and binary:
+        _set_binary(case, *fuzz_oip.binary_infer_body(cameras(CAMERAS, rng), points(3, rng), rng))
+    elif case.path.endswith("/infer") and isinstance(case.body, dict):
+        case.body = fuzz_oip.valid_infer_json(case.body, cameras(CAMERAS, rng), points(3, rng))
     return case

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 from fault_bundles import fragile_bundle
+from oip_payloads import json_request, scene_tensors
 from service_bundle import BundleFiles, plan_body, wait_ready
 
 from artemis.service.app import create_app
@@ -53,3 +54,17 @@ def test_runtime_failure_is_a_500_for_that_request_only(
     assert client.post("/plan", json=plan_body(scene_dir)).status_code == 500
     metrics = client.get("/metrics").text
     assert 'artemis_http_requests_total{method="POST",route="/plan",status="500"} 2.0' in metrics
+
+
+def test_runtime_failure_is_a_500_on_the_oip_route_too(client: TestClient, scene_dir: Path) -> None:
+    """The same failure through ``/v2``: 500 in the protocol's form, the details in the log."""
+    name = client.get("/model").json()["name"]
+    response = client.post(
+        f"/v2/models/{name}/infer",
+        json=json_request(scene_tensors(scene_dir)),
+        headers={"X-Request-ID": "boom-v2"},
+    )
+    assert response.status_code == 500
+    assert list(response.json()) == ["error"]
+    assert "planning failed" in response.json()["error"] and "boom-v2" in response.json()["error"]
+    assert "Reshape" not in response.json()["error"]
