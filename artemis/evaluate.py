@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from artemis.core.parallel import ENGINES
 from artemis.world.navsim.scene import Scene, SceneLoader
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.evaluate import NAVTEST_FILTER, evaluate, select_tokens, summary_table
@@ -46,7 +47,14 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--checkpoint", type=Path, help="ARTEMIS PyTorch checkpoint")
     src.add_argument("--bundle", type=Path, help="exported ONNX bundle folder")
     src.add_argument("--url", help="base URL of a running artemis service")
-    p.add_argument("--workers", type=int, default=1, help="scoring processes")
+    p.add_argument("--workers", type=int, default=1, help="scoring workers")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="auto",
+        help="where the workers run: a process pool (auto), or Ray (auto with --ray-address)",
+    )
+    p.add_argument("--ray-address", default=None, help="score on this Ray cluster")
     p.add_argument("--max-tokens", type=int, default=None, help="score the first N tokens")
     p.add_argument(
         "--tokens",
@@ -257,6 +265,8 @@ def main(argv: list[str] | None = None) -> int:
             NAVTEST_FILTER,
             cache_dir=args.cache,
             workers=args.workers,
+            engine=args.engine,
+            ray_address=args.ray_address,
             tasks=tasks,
             progress=not args.no_progress,
         )

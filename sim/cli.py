@@ -22,13 +22,14 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from artemis.core.parallel import ENGINES
 from artemis.sim.history import ScenarioRef
 from artemis.sim.latency import Latency
 from artemis.sim.loop import TRAFFIC, LoopConfig
 from artemis.sim.pictures import EVERY, PANELS, VIEW_M, draw_run_rollout
 from artemis.sim.planners import PlannerSpec, PlannerSpecError, parse_planner_spec
 from artemis.sim.report import summarise, summary_table
-from artemis.sim.runner import ENGINES, RunFolderError, RunSpec, execute, prepare_run, read_results
+from artemis.sim.runner import RunFolderError, RunSpec, execute, prepare_run, read_results
 from artemis.world.scenarios import ClosedLoopScenario, list_closed_loop, stratified_draw
 
 SUMMARY_JSON = "summary.json"

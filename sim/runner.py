@@ -14,19 +14,18 @@ from __future__ import annotations
 import json
 import os
 import traceback
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from artemis.core.parallel import ray_available, run_tasks
 from artemis.sim.history import ScenarioRef
 from artemis.sim.loop import TRAFFIC, LoopConfig, run_rollout
 from artemis.sim.planners import PlannerSpec, build_planner
 
 RUN_JSON = "run.json"
 ROLLOUTS = "rollouts"
-ENGINES = ("auto", "local", "process", "ray")
 
 
 class RunFolderError(ValueError):
@@ -150,49 +149,15 @@ def read_results(out: Path) -> list[dict[str, Any]]:
     return [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
 
 
-def _sequential(tasks: Iterable[RolloutTask], spec: RunSpec, out: Path) -> Iterator[dict]:
-    for task in tasks:
-        yield run_task(task, spec, out)
+_RUN: dict[str, Any] = {}
 
 
-def _process_pool(
-    tasks: Sequence[RolloutTask], spec: RunSpec, out: Path, workers: int
-) -> Iterator[dict]:
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(run_task, task, spec, out) for task in tasks]
-        for future in futures:
-            yield future.result()
+def _init_worker(spec: RunSpec, out: Path) -> None:
+    _RUN.update(spec=spec, out=out)
 
 
-def _ray(
-    tasks: Sequence[RolloutTask], spec: RunSpec, out: Path, workers: int, address: str | None
-) -> Iterator[dict]:
-    import ray
-
-    started = not ray.is_initialized()
-    if started:
-        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
-        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
-    try:
-
-        @ray.remote(num_cpus=1)
-        class Worker:
-            def run(self, task: RolloutTask) -> dict:
-                return run_task(task, spec, out)
-
-        pool = ray.util.ActorPool([Worker.remote() for _ in range(workers)])
-        yield from pool.map_unordered(lambda actor, task: actor.run.remote(task), tasks)
-    finally:
-        if started:
-            ray.shutdown()
-
-
-def ray_available() -> bool:
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        return False
-    return True
+def _run_in_worker(task: RolloutTask) -> dict[str, Any]:
+    return run_task(task, _RUN["spec"], _RUN["out"])
 
 
 def execute(
@@ -206,24 +171,18 @@ def execute(
 ) -> list[dict[str, Any]]:
     """Run ``tasks``; ``engine`` auto: this process for one worker, else Ray if installed,
     else a process pool."""
-    if engine not in ENGINES:
-        raise ValueError(f"engine {engine!r}: one of {ENGINES}")
-    if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
-    if engine == "auto":
-        engine = (
-            "ray"
-            if ray_address or (workers > 1 and ray_available())
-            else ("process" if workers > 1 else "local")
-        )
-    if engine == "ray" and not ray_available():
-        raise ValueError("engine ray: Ray is not installed (pip install 'artemis-planner[sim]')")
-    if engine == "local":
-        rows = _sequential(tasks, spec, out)
-    elif engine == "process":
-        rows = _process_pool(tasks, spec, out, workers)
-    else:
-        rows = _ray(tasks, spec, out, workers, ray_address)
+    if engine == "auto" and workers > 1 and ray_available():
+        engine = "ray"  # artemis sim's default for several workers, where Ray is installed
+    rows = run_tasks(
+        _run_in_worker,
+        list(tasks),
+        workers,
+        engine,
+        ray_address,
+        _init_worker,
+        (spec, Path(out)),
+        ordered=False,
+    )
     done = []
     for row in rows:
         done.append(row)

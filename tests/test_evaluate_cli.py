@@ -149,3 +149,26 @@ def test_eval_cli_scores_only_the_listed_tokens(navsim_micro, tmp_path, capsys):
     bad = ["--tokens", str(tmp_path / "bad.txt")]
     assert main([*args, "--out", str(tmp_path / "o2"), "--planner", "human", *bad]) == 2
     assert "not scored scenes of the split" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("engine", ["process", "ray"])
+def test_eval_cli_workers_on_each_engine_score_alike(navsim_micro, tmp_path, engine):
+    if engine == "ray":
+        pytest.importorskip("ray", reason="Ray is the sim extra")
+    args = [
+        "--data",
+        str(navsim_micro),
+        "--split",
+        "mini",
+        "--planner",
+        "constant-velocity",
+        "--max-tokens",
+        "4",
+        "--no-progress",
+    ]
+    assert main([*args, "--out", str(tmp_path / "one")]) == 0
+    assert main([*args, "--out", str(tmp_path / "two"), "--workers", "2", "--engine", engine]) == 0
+    one, two = (
+        json.loads((tmp_path / f / "results.json").read_text())["tokens"] for f in ("one", "two")
+    )
+    assert {t: r["score"] for t, r in one.items()} == {t: r["score"] for t, r in two.items()}

@@ -10,7 +10,6 @@ the manifest, every ``flush_every`` finished tokens and at the end. Torch-free.
 
 from __future__ import annotations
 
-import multiprocessing
 import traceback
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from artemis.core.config import FeatureConfig
+from artemis.core.parallel import run_tasks
 from artemis.model.data.store import (
     CacheError,
     Manifest,
@@ -47,6 +47,8 @@ class CacheBuildConfig:
     has_route: bool = True
     flush_every: int = 64
     progress: bool = True
+    engine: str = "auto"  # artemis.core.parallel: a process pool, or Ray
+    ray_address: str | None = None
 
     def scene_filter_kwargs(self) -> dict[str, Any]:
         return {
@@ -166,14 +168,21 @@ def _results(
     config: FeatureConfig,
     folder: Path,
 ) -> Iterator[tuple[str, str | None, str | None]]:
-    if build.workers <= 1:
+    if build.workers <= 1 and build.engine in ("auto", "local"):
         writer = _TokenWriter(data_root, split, build, config, folder)
         yield from (writer(token) for token in todo)
         return
-    ctx = multiprocessing.get_context("spawn")
     init_args = (data_root, split, asdict(build), config.to_dict(), str(folder))
-    with ctx.Pool(build.workers, initializer=_init_worker, initargs=init_args) as pool:
-        yield from pool.imap_unordered(_run_task, todo, chunksize=1)
+    yield from run_tasks(
+        _run_task,
+        todo,
+        build.workers,
+        build.engine,
+        build.ray_address,
+        _init_worker,
+        init_args,
+        ordered=False,
+    )
 
 
 def _progress(items: Iterable[Any], total: int, enabled: bool, desc: str) -> Iterable[Any]:

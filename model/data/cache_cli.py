@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from artemis.core.parallel import ENGINES
 from artemis.model.config import resolve_config
 from artemis.model.data.cache import CacheBuildConfig, build_cache
 from artemis.model.data.store import CacheError
@@ -22,6 +23,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1), help="processes"
     )
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="auto",
+        help="where the workers run: a process pool (auto), or Ray (auto with --ray-address)",
+    )
+    p.add_argument("--ray-address", default=None, help="build on this Ray cluster")
     p.add_argument("--history-frames", type=int, default=CacheBuildConfig.num_history_frames)
     p.add_argument("--future-frames", type=int, default=CacheBuildConfig.num_future_frames)
     p.add_argument(
@@ -47,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
             num_future_frames=args.future_frames,
             frame_interval=args.frame_interval or None,
             progress=not args.no_progress,
+            engine=args.engine,
+            ray_address=args.ray_address,
         )
         summary = build_cache(args.data, args.split, config, args.out, build)
     except (CacheError, FileNotFoundError, ValueError) as exc:

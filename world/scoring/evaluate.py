@@ -15,7 +15,6 @@ import json
 import math
 import traceback
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from artemis.core.parallel import run_tasks
 from artemis.world.navsim.scene import SceneFilter, SceneLoader
 from artemis.world.scoring.cache_store import ScenePool, get_or_build, prepare_root, write_index
 from artemis.world.scoring.config import ScoringConfig
@@ -118,8 +118,11 @@ def score_tokens(
     cache_dir: Path | None = None,
     workers: int = 1,
     progress: bool = True,
+    engine: str = "auto",
+    ray_address: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Rows of every (log, token) task, EC and scores included, in task order."""
+    """Rows of every (log, token) task, EC and scores included, in task order; ``workers``
+    score on ``engine`` (:mod:`artemis.core.parallel`: a process pool, or Ray)."""
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     if cache_dir is not None:
@@ -131,16 +134,10 @@ def score_tokens(
     )
     rows: list[dict[str, Any]] = []
     try:
-        if workers == 1 or len(ordered) <= 1:
-            _init_worker(*init)
-            for task in ordered:
-                rows.append(_score_one(task))
-                bar.update()
-        else:
-            with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=init) as ex:
-                for row in ex.map(_score_one, ordered, chunksize=1):
-                    rows.append(row)
-                    bar.update()
+        workers = min(workers, max(len(ordered), 1))
+        for row in run_tasks(_score_one, ordered, workers, engine, ray_address, _init_worker, init):
+            rows.append(row)
+            bar.update()
     finally:
         bar.close()
     if cache_dir is not None:
@@ -247,15 +244,28 @@ def evaluate(
     max_tokens: int | None = None,
     tasks: Sequence[tuple[str, str]] | None = None,
     progress: bool = True,
+    engine: str = "auto",
+    ray_address: str | None = None,
 ) -> EvalResult:
-    """Score ``planner`` on ``split`` (or on ``tasks``), write the files when ``out_dir`` is set."""
+    """Score ``planner`` on ``split`` (or on ``tasks``), write the files when ``out_dir`` is set;
+    ``workers`` run on ``engine`` (a process pool by default, Ray with ``ray_address``)."""
     config = config or ScoringConfig()
     if tasks is None:
         tasks = select_tokens(data_root, split, scene_filter, max_tokens)
     check = getattr(planner, "check_tokens", None)
     extra = check([t for _, t in tasks]) if check is not None else []
     rows = score_tokens(
-        data_root, split, planner, tasks, config, scene_filter, cache_dir, workers, progress
+        data_root,
+        split,
+        planner,
+        tasks,
+        config,
+        scene_filter,
+        cache_dir,
+        workers,
+        progress,
+        engine,
+        ray_address,
     )
     summary = summarize(rows)
     summary["tokens_not_in_split"] = extra
