@@ -70,8 +70,12 @@ def _name(spec: str) -> str:
 
 
 def _run(args: argparse.Namespace, *command: str) -> None:
+    """Run one stage's command; exit 1 (some rollouts or tokens failed, recorded in their
+    results) lets the study go on, anything else stops it."""
     print("$", " ".join(command), flush=True)
-    subprocess.run(command, check=False, cwd=ROOT)
+    code = subprocess.run(command, check=False, cwd=ROOT).returncode
+    if code not in (0, 1):
+        raise SystemExit(f"closed_loop_study: {command[1:3]} exited {code}")
 
 
 def data(args: argparse.Namespace) -> Path:
