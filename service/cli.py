@@ -96,6 +96,10 @@ def main(argv: list[str] | None = None) -> int:
         host=settings.host,
         port=settings.port,
         http=parser,
+        # asyncio's loop wherever uvloop happens to be installed (the dev environment has it
+        # through KServe's SDK): it did not pay here (bench/results/serving_stack.json), and
+        # the image serves without it.
+        loop="asyncio",
         access_log=False,
         log_config=None,
         timeout_graceful_shutdown=settings.shutdown_grace_s,
