@@ -314,9 +314,9 @@ def report(args: argparse.Namespace) -> dict[str, Any]:
     out["open_vs_closed"] = _rank_agreement(out, scenario_scores, spearmanr, kendalltau)
     for folder in sorted((args.work / "latency").glob("*")):
         ok = [r for r in _rows(folder) if r["status"] == "ok"]
-        latencies = [x for r in ok for x in r.get("plan_latency_s", [])]
+        latencies = [x for r in ok for x in r.get("planner_call_wall_s", [])]
         out["latency"][folder.name] = bootstrap_mean([r["score"] for r in ok]) | {
-            "plan_latency_ms_p50": float(np.median(latencies) * 1e3) if latencies else None
+            "planner_call_ms_p50": float(np.median(latencies) * 1e3) if latencies else None
         }
     out["start_tokens"] = len(listing.read_text().split()) if listing.exists() else 0
     return out

@@ -191,6 +191,7 @@ def run_rollout(
     agents: list[AgentFrame] = []
     lights: list[list[tuple[str, bool]]] = []
     plans: list[PlanRecord] = []
+    call_wall_s: list[float] = []  # every planner call's wall time, whatever the latency model
     end = steps + 1
     if planner is None:
         for k in range(end):
@@ -248,6 +249,7 @@ def run_rollout(
                     latency = config.latency.seconds(wall)
                     plan = activate(t, state, poses, sim, vehicle)
                     plans.append(PlanRecord(t, t + latency, latency, poses))
+                    call_wall_s.append(wall)
                     pending.append((t + latency, plan))
                 while pending and pending[0][0] <= t + 1e-9:
                     active = pending.popleft()[1]
@@ -277,6 +279,7 @@ def run_rollout(
             "simulated_s": (count - 1) * world.dt,
             "route_length_m": world.route_length,
             "route_done": world_route_done(world, ego[-1], config),
+            "planner_call_wall_s": call_wall_s,
         },
     )
 

@@ -66,14 +66,15 @@ def throughput(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for r in rows:
         for part, seconds in r["meta"]["wall_s_by_part"].items():
             parts[part] = parts.get(part, 0.0) + seconds
-    latencies = [x for r in rows for x in r.get("plan_latency_s", [])]
+    latencies = [x for r in rows for x in r.get("planner_call_wall_s", [])]
     return {
         "simulated_s": simulated,
         "wall_s": wall,
         "simulated_s_per_wall_s": simulated / wall if wall else float("nan"),
         "wall_share_by_part": {k: v / wall for k, v in parts.items()} if wall else {},
         "planner_calls": len(latencies),
-        "plan_latency_ms_p50": float(np.percentile(latencies, 50) * 1e3) if latencies else None,
+        "planner_call_ms_p50": float(np.percentile(latencies, 50) * 1e3) if latencies else None,
+        "planner_call_ms_p99": float(np.percentile(latencies, 99) * 1e3) if latencies else None,
     }
 
 

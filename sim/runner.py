@@ -132,6 +132,7 @@ def run_task(task: RolloutTask, spec: RunSpec, out: Path) -> dict[str, Any]:
             "metrics": score.to_dict()["metrics"],
             "report": score.to_dict()["report"],
             "plan_latency_s": [p.latency_s for p in history.plans],
+            "planner_call_wall_s": history.meta["planner_call_wall_s"],
             "meta": history.meta,
         }
     except Exception as exc:  # a failed rollout is a result, never a crash of the run

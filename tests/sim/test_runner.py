@@ -162,6 +162,19 @@ def test_the_service_drives_over_http_like_the_bundle_in_process(
     for a, b in zip(url.plans, bundle.plans):
         assert np.abs(a.poses - b.poses).max() < 1e-3
     assert all(p.latency_s == 0 for p in url.plans)
+    assert len(url.meta["planner_call_wall_s"]) == 4
+    assert all(w > 0 for w in url.meta["planner_call_wall_s"])
+
+
+def test_several_rollouts_share_one_server(
+    root: Path, server: ServerProcess, tmp_path: Path
+) -> None:
+    scenarios = scenario_refs(root)[:2]
+    spec = _spec(f"url:{server.url}", LoopConfig(replan_hz=2.0, horizon_s=2.0))
+    todo = prepare_run(tmp_path, spec, scenarios, ["non_reactive", "reactive"])
+    rows = execute(todo, spec, tmp_path, workers=2, engine="process")
+    assert [r["status"] for r in rows] == ["ok"] * 4, [r.get("reason") for r in rows]
+    assert all(len(r["planner_call_wall_s"]) == 4 for r in rows)
 
 
 def test_a_service_that_dies_mid_run_fails_the_rest_cleanly(root: Path, tmp_path: Path) -> None:
