@@ -38,11 +38,11 @@ from artemis.world.synthetic.commands import route_command
 from artemis.world.synthetic.config import REGISTRY_JSON, WorldConfig
 from artemis.world.synthetic.generate import WORLD_STREAM, split_key, tile_network, tile_spec
 from artemis.world.synthetic.simulate import (
-    PEDESTRIAN_SIZE,
     Agent,
     Keyframe,
     SimResult,
     _Simulation,
+    world_agents,
 )
 from artemis.world.synthetic.traffic import Follower
 from artemis.world.synthetic.writer import LogIdentity, _frame, _LogContext, _SensorWriter
@@ -262,36 +262,10 @@ class LiveWorld:
         return copy.deepcopy(self, memo)
 
     def snapshot(self) -> WorldSnapshot:
-        """Every agent but the ego, now."""
-        sim, agents = self._sim, []
-        for f in sim.vehicles:
-            if f is sim.ego or not f.alive:
-                continue
-            x, y, h = f.pose()
-            agents.append(
-                Agent(
-                    f"veh{f.index}",
-                    "vehicle",
-                    (x, y, f.height / 2, f.length, f.width, f.height, h),
-                    (f.v * math.cos(h), f.v * math.sin(h)),
-                    f.color,
-                )
-            )
-        pl, pw, ph = PEDESTRIAN_SIZE
-        for k, p in enumerate(sim.peds):
-            x, y, h = p.pose()
-            agents.append(
-                Agent(
-                    f"ped{k}",
-                    "pedestrian",
-                    (x, y, ph / 2, pl, pw, ph, h),
-                    (p.v * math.cos(h), p.v * math.sin(h)),
-                    (60, 70, 140),
-                )
-            )
-        for k, o in enumerate(sim.statics):
-            box = (o.x, o.y, o.height / 2, o.length, o.width, o.height, o.yaw)
-            agents.append(Agent(f"obj{k}", o.name, box, (0.0, 0.0), o.color))
+        """Every agent but the ego, now (the log's annotation rows, unfiltered)."""
+        sim = self._sim
+        alive = [f for f in sim.vehicles if f.alive]
+        agents = world_agents(sim.ego, alive, sim.peds, sim.statics)
         return WorldSnapshot(self.t, agents, sim.signals.lights(self.t))
 
     # ---- what the ego sees -----------------------------------------------------------------

@@ -454,45 +454,7 @@ def _keyframe(
 ) -> Keyframe:
     cx, cy, h = ego.pose()
     rear_pose = (cx - rear * np.cos(h), cy - rear * np.sin(h), h)
-    agents: list[Agent] = []
-    for f in vehicles:
-        if f is ego:
-            continue
-        x, y, fh = f.pose()
-        if np.hypot(x - cx, y - cy) < rng_m:
-            agents.append(
-                Agent(
-                    f"veh{f.index}",
-                    "vehicle",
-                    (x, y, f.height / 2, f.length, f.width, f.height, fh),
-                    (f.v * np.cos(fh), f.v * np.sin(fh)),
-                    f.color,
-                )
-            )
-    for k, p in enumerate(peds):
-        x, y, ph = p.pose()
-        if np.hypot(x - cx, y - cy) < rng_m:
-            pl, pw, hh = PEDESTRIAN_SIZE
-            agents.append(
-                Agent(
-                    f"ped{k}",
-                    "pedestrian",
-                    (x, y, hh / 2, pl, pw, hh, ph),
-                    (p.v * np.cos(ph), p.v * np.sin(ph)),
-                    (60, 70, 140),
-                )
-            )
-    for k, o in enumerate(statics):
-        if np.hypot(o.x - cx, o.y - cy) < rng_m:
-            agents.append(
-                Agent(
-                    f"obj{k}",
-                    o.name,
-                    (o.x, o.y, o.height / 2, o.length, o.width, o.height, o.yaw),
-                    (0.0, 0.0),
-                    o.color,
-                )
-            )
+    agents = world_agents(ego, vehicles, peds, statics, (cx, cy), rng_m)
     kappa = ego.kappa()
     return Keyframe(
         t,
@@ -506,3 +468,59 @@ def _keyframe(
         agents,
         signals.lights(t),
     )
+
+
+def world_agents(
+    ego: Follower,
+    vehicles: list[Follower],
+    peds: list[Pedestrian],
+    statics: list[StaticObject],
+    center: tuple[float, float] | None = None,
+    reach: float = float("inf"),
+) -> list[Agent]:
+    """Every agent but the ego as annotation rows (vehicles, pedestrians, static objects, in that
+    order), those within ``reach`` of ``center`` when one is given."""
+
+    def near(x: float, y: float) -> bool:
+        return center is None or np.hypot(x - center[0], y - center[1]) < reach
+
+    agents: list[Agent] = []
+    for f in vehicles:
+        if f is ego:
+            continue
+        x, y, fh = f.pose()
+        if near(x, y):
+            agents.append(
+                Agent(
+                    f"veh{f.index}",
+                    "vehicle",
+                    (x, y, f.height / 2, f.length, f.width, f.height, fh),
+                    (f.v * np.cos(fh), f.v * np.sin(fh)),
+                    f.color,
+                )
+            )
+    for k, p in enumerate(peds):
+        x, y, ph = p.pose()
+        if near(x, y):
+            pl, pw, hh = PEDESTRIAN_SIZE
+            agents.append(
+                Agent(
+                    f"ped{k}",
+                    "pedestrian",
+                    (x, y, hh / 2, pl, pw, hh, ph),
+                    (p.v * np.cos(ph), p.v * np.sin(ph)),
+                    (60, 70, 140),
+                )
+            )
+    for k, o in enumerate(statics):
+        if near(o.x, o.y):
+            agents.append(
+                Agent(
+                    f"obj{k}",
+                    o.name,
+                    (o.x, o.y, o.height / 2, o.length, o.width, o.height, o.yaw),
+                    (0.0, 0.0),
+                    o.color,
+                )
+            )
+    return agents
