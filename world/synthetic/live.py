@@ -41,11 +41,11 @@ from artemis.world.synthetic.simulate import (
     Agent,
     Keyframe,
     SimResult,
-    _Simulation,
+    WorldSimulation,
     world_agents,
 )
 from artemis.world.synthetic.traffic import Follower
-from artemis.world.synthetic.writer import LogIdentity, _frame, _LogContext, _SensorWriter
+from artemis.world.synthetic.writer import LogContext, LogIdentity, SensorWriter, frame_record
 
 #: The seed stream of what only the closed loop draws (the LiDAR's noise), after the network's
 #: (0) and the world's (1), so the log's own draws are untouched.
@@ -136,10 +136,10 @@ class LiveWorld:
         self.n_frames = spec.n_frames
         self.layout = spec.layout
         self.wheel_base = vehicle_wheel_base
-        self._sim = _Simulation(net, config, spec.n_frames, rng)
+        self._sim = WorldSimulation(net, config, spec.n_frames, rng)
         result = SimResult(net, self._sim.plan, [], self._sim.scenery)
         # The writer's draws follow the simulation's, as in generation: the log's camera look.
-        self._sensors = _SensorWriter(result, self.config, Path(), True, rng)
+        self._sensors = SensorWriter(result, self.config, Path(), True, rng)
         self._step = 0
         self._warm = round(config.warmup_s * config.sim_hz)
         self.route_path = self._sim.plan.path
@@ -302,7 +302,7 @@ class LiveWorld:
         """One OpenScene frame dict of ``keyframe``, as the log writer writes it; with a
         ``blob_root``, its cameras (those given at construction) and LiDAR are rendered there
         (paths relative to it), else the frame lists the paths only."""
-        names = _LogContext(
+        names = LogContext(
             ident=self.identity,
             log_name=self.log_name,
             log_token=f"closed-loop-{self.log_name}",
@@ -321,7 +321,7 @@ class LiveWorld:
         if writer.sensors:
             writer.lidar(keyframe, lidar_rel, lidar_rng or np.random.default_rng(0))
         command = self.command(self._keyframe_state(keyframe))
-        return _frame(names, 0, keyframe, command, cams, lidar_rel)
+        return frame_record(names, 0, keyframe, command, cams, lidar_rel)
 
     @staticmethod
     def _keyframe_state(keyframe: Keyframe) -> np.ndarray:

@@ -122,7 +122,7 @@ def simulate_log(
     net: Network, config: WorldConfig, n_frames: int, rng: np.random.Generator
 ) -> SimResult:
     """Run the world and return the keyframes (2 Hz) of one log."""
-    sim = _Simulation(net, config, n_frames, rng)
+    sim = WorldSimulation(net, config, n_frames, rng)
     warm = round(config.warmup_s * config.sim_hz)
     n_steps = warm + (n_frames - 1) * config.steps_per_frame + 1
     keyframes: list[Keyframe] = []
@@ -134,7 +134,7 @@ def simulate_log(
     return SimResult(net, sim.plan, keyframes, sim.scenery)
 
 
-class _Simulation:
+class WorldSimulation:
     """One log's world in motion: the ego and traffic (IDM followers), pedestrians, static
     objects and signals, with what each vehicle's path meets; ``step`` advances it one tick.
     Everything random is drawn, in a fixed order, when it is set up."""

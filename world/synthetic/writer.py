@@ -71,7 +71,7 @@ class LogIdentity:
 
 
 @dataclass(frozen=True)
-class _LogContext:
+class LogContext:
     """What every frame of one log shares: its names, tokens, route and LiDAR mount."""
 
     ident: LogIdentity
@@ -83,7 +83,7 @@ class _LogContext:
     lidar_t: np.ndarray
 
     @classmethod
-    def of(cls, sim: SimResult, ident: LogIdentity, config: WorldConfig) -> _LogContext:
+    def of(cls, sim: SimResult, ident: LogIdentity, config: WorldConfig) -> LogContext:
         split, seed, index = ident.split, ident.seed, ident.index
         return cls(
             ident=ident,
@@ -96,7 +96,7 @@ class _LogContext:
         )
 
 
-class _SensorWriter:
+class SensorWriter:
     """Renders one log's camera JPEGs and casts its LiDAR PCDs under ``blob_root``; with
     ``sensors=False`` it writes no file but lists the same paths and calibration."""
 
@@ -125,7 +125,7 @@ class _SensorWriter:
         for name in (*self.sc.rendered_cameras, "MergedPointCloud") if self.sensors else ():
             (self.blob_root / log_name / name).mkdir(parents=True, exist_ok=True)
 
-    def cameras(self, kf: Any, log: _LogContext, tok: str) -> dict[str, Any]:
+    def cameras(self, kf: Any, log: LogContext, tok: str) -> dict[str, Any]:
         """Every camera's log entry; the rendered ones' images are written."""
         sc = self.sc
         if self.sensors:
@@ -173,10 +173,10 @@ def write_log(
     ``sensors=False`` writes the pickle only (same content, sensor paths included, no files):
     enough for scoring and for quick checks of the driving, about 10x faster.
     """
-    log = _LogContext.of(sim, ident, config)
+    log = LogContext.of(sim, ident, config)
     log_dir = data_root / "navsim_logs" / ident.split
     log_dir.mkdir(parents=True, exist_ok=True)
-    writer = _SensorWriter(sim, config, data_root / "sensor_blobs" / ident.split, sensors, rng)
+    writer = SensorWriter(sim, config, data_root / "sensor_blobs" / ident.split, sensors, rng)
     writer.make_dirs(log.log_name)
     true_cmd = [route_command(sim.plan.path, kf.ego_pose, config.command) for kf in sim.keyframes]
     commands, mask = noisy_commands(true_cmd, config.command, rng)
@@ -186,7 +186,7 @@ def write_log(
         cams = writer.cameras(kf, log, tok)
         lidar_rel = f"{log.log_name}/MergedPointCloud/{tok}.pcd"
         writer.lidar(kf, lidar_rel, rng)
-        frames.append(_frame(log, k, kf, commands[k], cams, lidar_rel))
+        frames.append(frame_record(log, k, kf, commands[k], cams, lidar_rel))
     with open(log_dir / f"{log.log_name}.pkl", "wb") as fh:
         pickle.dump(frames, fh, protocol=4)
     return {
@@ -198,8 +198,8 @@ def write_log(
     }
 
 
-def _frame(
-    log: _LogContext, k: int, kf: Any, command: int, cams: dict[str, Any], lidar_rel: str
+def frame_record(
+    log: LogContext, k: int, kf: Any, command: int, cams: dict[str, Any], lidar_rel: str
 ) -> dict[str, Any]:
     """One OpenScene frame dict, keys in the order of the reference pickles."""
     ex, ey, eh = kf.ego_pose
