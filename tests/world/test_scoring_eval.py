@@ -25,6 +25,7 @@ from artemis.world.scoring.planners import (
     builtin_planner,
     constant_turn_rate_poses,
     constant_velocity_poses,
+    navsim_constant_velocity_poses,
     write_trajectories,
 )
 
@@ -70,8 +71,7 @@ def test_trajectory_files_score_like_builtin_planners(navsim_micro, cache_dir, l
     files = {
         "human": {s.token: s.ego_future_trajectory(8) for s in scenes},
         "constant-velocity": {
-            s.token: constant_velocity_poses(float(np.hypot(*s.ego_status()[0])), CFG)
-            for s in scenes
+            s.token: navsim_constant_velocity_poses(s.ego_status()[0], CFG) for s in scenes
         },
     }
     for name, poses in files.items():

@@ -138,7 +138,7 @@ def human_metrics(cache: MetricCache, config: ScoringConfig) -> dict[str, float]
     the devkit does (its HC is 1 and its EP never 0).
     """
     if cache.human_metrics is None:
-        ref = reference_states(cache.initial_state, cache.human_future, config)
+        ref = reference_states(cache.initial_state, cache.human_future, config, cache.start_time_s)
         states = simulate(ref[None], cache.initial_state, config.simulation, config.vehicle)
         ctx = dataclasses.replace(cache.context.without_history(), pdms_observation=None)
         scores = PDMScorer(config).score(states, ctx)

@@ -12,8 +12,12 @@ from artemis.world.scoring.comfort import two_frame_extended_comfort
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.metric_cache import FILTERED, MetricCache, human_metrics
 from artemis.world.scoring.metrics import MULTIPLICATIVE, PDMScorer
-from artemis.world.scoring.simulation import poses_to_states, simulate
-from artemis.world.scoring.trajectory import check_poses, reference_states
+from artemis.world.scoring.simulation import simulate
+from artemis.world.scoring.trajectory import (
+    check_poses,
+    pdm_reference_states,
+    reference_states,
+)
 
 EPDMS_COLUMNS = (*FILTERED, "two_frame_extended_comfort")
 # PDMS v1.1 sub-metrics (no human filter in v1.1): column -> scorer output.
@@ -31,8 +35,8 @@ def score_trajectory(cache: MetricCache, local_poses: Any, config: ScoringConfig
     """EPDMS sub-metrics (human filter applied) and PDMS v1.1 ones of one [8, 3] trajectory."""
     local_poses = check_poses(local_poses, config, f"token {cache.token}")
     sim_cfg = config.simulation
-    pdm_ref = poses_to_states(cache.pdm_poses[: sim_cfg.num_poses + 1])
-    agent_ref = reference_states(cache.initial_state, local_poses, config)
+    pdm_ref = pdm_reference_states(cache.pdm_poses, config, cache.start_time_s)
+    agent_ref = reference_states(cache.initial_state, local_poses, config, cache.start_time_s)
     states = simulate(np.stack([pdm_ref, agent_ref]), cache.initial_state, sim_cfg, config.vehicle)
     if cache.context.pdms_observation is None:
         raise ValueError(

@@ -30,7 +30,8 @@ class Planner(Protocol):
 
 
 class ConstantVelocityPlanner:
-    """NAVSIM's ConstantVelocityAgent: current speed straight ahead, ``x = (i+1)·Δt·|v|``."""
+    """NAVSIM's ConstantVelocityAgent: current speed straight ahead, ``x = (i+1)·Δt·|v|``,
+    with its arithmetic (:func:`navsim_constant_velocity_poses`), so both plan the same bits."""
 
     name = "constant-velocity"
 
@@ -39,7 +40,18 @@ class ConstantVelocityPlanner:
 
     def plan(self, scene: Scene, cache: MetricCache) -> np.ndarray:
         velocity, _, _ = scene.ego_status()
-        return constant_velocity_poses(float(np.hypot(*velocity[:2])), self.config)
+        return navsim_constant_velocity_poses(velocity, self.config)
+
+
+def navsim_constant_velocity_poses(velocity: np.ndarray, config: ScoringConfig) -> np.ndarray:
+    """The poses navsim's agent plans from an ego velocity: the float32 ``EgoStatus`` velocity's
+    squares summed in float32, the square root and the products in float64 (its numpy 1.x
+    promotes ``float32 ** 0.5``), the poses stored as float32."""
+    v = np.asarray(velocity[:2], dtype=np.float32)
+    speed = float(np.float64((v**2).sum(-1)) ** 0.5)
+    dt = config.trajectory_interval
+    poses = [[(i + 1) * dt * speed, 0.0, 0.0] for i in range(config.trajectory_poses)]
+    return np.array(poses, dtype=np.float32).astype(np.float64)
 
 
 def constant_velocity_poses(speed: float, config: ScoringConfig) -> np.ndarray:

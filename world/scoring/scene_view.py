@@ -12,12 +12,16 @@ from artemis.world.scoring.states import AX, AY, HEADING, STATE_SIZE, VX, VY, X,
 
 
 def ego_state(scene: Scene, i: int) -> np.ndarray:
-    """[11] state of window frame ``i``: pose, logged v/a (ego-local), zero steering/yaw rate."""
+    """[11] state of window frame ``i``: pose, logged v/a (ego-local), zero steering/yaw rate.
+
+    The velocity and acceleration are read as float32, as navsim's ``EgoStatus`` holds them (the
+    devkit's ego states are built from those), whatever precision the log stores.
+    """
     state = np.zeros(STATE_SIZE)
     state[[X, Y, HEADING]] = scene.ego_pose(i)
     velocity, acceleration, _ = scene.ego_status(i)
-    state[[VX, VY]] = velocity
-    state[[AX, AY]] = acceleration
+    state[[VX, VY]] = np.asarray(velocity, dtype=np.float32)
+    state[[AX, AY]] = np.asarray(acceleration, dtype=np.float32)
     return state
 
 

@@ -90,13 +90,18 @@ def center_states(states: np.ndarray, vehicle: VehicleConfig) -> np.ndarray:
 
 
 def relative_angle(ego_xyh: np.ndarray, agent_xy: np.ndarray) -> float:
-    """Angle between ego heading and the vector ego -> agent (nuPlan idm utils)."""
-    vec = np.asarray(agent_xy, dtype=np.float64) - np.asarray(ego_xyh[:2], dtype=np.float64)
-    norm = np.linalg.norm(vec)
-    if norm == 0.0:
-        return 0.0
+    """Angle between ego heading and the vector ego -> agent, as nuPlan's
+    ``get_agent_relative_angle`` computes it: the arccos of the *unclipped* dot product.
+
+    So it is NaN, which is neither ahead (< 30°) nor behind (> 150°), where the agent's centre is
+    on the ego's heading line and rounding puts the dot product just beyond ±1 (a static
+    obstacle dead ahead in the lane), or where the two points coincide. The devkit's TTC then
+    ignores the track for the rest of the proposal instead of flagging it as ahead.
+    """
+    vec = np.array([agent_xy[0] - ego_xyh[0], agent_xy[1] - ego_xyh[1]], dtype=np.float64)
     ego_vec = np.array([np.cos(ego_xyh[2]), np.sin(ego_xyh[2])])
-    return float(np.arccos(np.clip(np.dot(ego_vec, vec / norm), -1.0, 1.0)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return float(np.arccos(np.dot(ego_vec, vec / np.linalg.norm(vec))))
 
 
 def to_global(origin: np.ndarray, local: np.ndarray) -> np.ndarray:

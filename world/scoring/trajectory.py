@@ -5,10 +5,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.interpolate import interp1d
 
 from artemis.world.scoring.config import ScoringConfig
-from artemis.world.scoring.simulation import interpolate_poses, poses_to_states
-from artemis.world.scoring.states import HEADING, X, Y, to_global
+from artemis.world.scoring.simulation import poses_to_states
+from artemis.world.scoring.states import HEADING, X, Y, principal_value, to_global
 
 
 class TrajectoryError(ValueError):
@@ -34,17 +35,55 @@ def check_poses(poses: Any, config: ScoringConfig, what: str = "trajectory") -> 
     return arr
 
 
+def devkit_sample_times(start_time_s: float, config: ScoringConfig) -> np.ndarray:
+    """The devkit's 10 Hz sample times in integer microseconds from ``start_time_s`` (t0).
+
+    ``get_trajectory_as_array`` truncates ``(t0 + j·Δt)·1e6`` to an int, so with a real
+    timestamp a sample can fall 1 µs before the grid; the reference then sits v·1 µs short.
+    """
+    sim = config.simulation
+    times = np.arange(0.0, sim.horizon_s + sim.interval_length, sim.interval_length)
+    return np.array([int(t * 1e6) for t in (times + start_time_s).tolist()], dtype=np.float64)
+
+
+def sample_poses(knots_us: np.ndarray, poses: np.ndarray, query_us: np.ndarray) -> np.ndarray:
+    """[N, 3] poses stamped ``knots_us`` sampled at ``query_us`` (clipped to the knots) as nuPlan's
+    InterpolatedTrajectory does: linear x, y and unwrapped heading (scipy's interp1d)."""
+    query = np.clip(query_us, knots_us[0], knots_us[-1])
+    xy = interp1d(knots_us, poses[:, :2], axis=0)(query)
+    heading = principal_value(interp1d(knots_us, np.unwrap(poses[:, 2]), axis=0)(query))
+    return np.column_stack([xy, heading])
+
+
 def reference_states(
-    initial_state: np.ndarray, local_poses: np.ndarray, config: ScoringConfig
+    initial_state: np.ndarray,
+    local_poses: np.ndarray,
+    config: ScoringConfig,
+    start_time_s: float = 0.0,
 ) -> np.ndarray:
     """Planner poses (local, 0.5 s apart) -> [41, 11] reference states at 10 Hz from t0.
 
-    As the devkit: the true initial pose is prepended, the poses are made global and
-    interpolated linearly (heading unwrapped); velocities are left 0 (only poses drive the LQR).
+    As the devkit: the true initial pose is prepended, the poses are made global, stamped as
+    ``transform_trajectory`` does (pose k at ``int((t0 + k·0.5)·1e6)`` µs, t0 the token's
+    timestamp ``start_time_s``) and sampled at :func:`devkit_sample_times`; velocities are left
+    0 (only poses drive the LQR).
     """
-    n = len(local_poses)
-    times = np.arange(n + 1) * config.trajectory_interval
     origin = initial_state[[X, Y, HEADING]]
     poses = np.concatenate([origin[None], to_global(origin, local_poses)])
-    query = np.arange(config.simulation.num_poses + 1) * config.simulation.interval_length
-    return poses_to_states(interpolate_poses(times, poses, query))
+    step = config.trajectory_interval
+    offsets = np.arange(0.0, len(local_poses) * step, step) + step
+    start_us = round(start_time_s * 1e6)
+    knots = [start_us] + [int(t * 1e6) for t in (offsets + start_time_s).tolist()]
+    query = devkit_sample_times(start_time_s, config)
+    return poses_to_states(sample_poses(np.array(knots, dtype=np.float64), poses, query))
+
+
+def pdm_reference_states(
+    pdm_poses: np.ndarray, config: ScoringConfig, start_time_s: float = 0.0
+) -> np.ndarray:
+    """PDM-Closed's 10 Hz global poses (stamped t0 + k·100 000 µs, as its proposals are) ->
+    [41, 11] reference states at :func:`devkit_sample_times`."""
+    step_us = int(config.simulation.interval_length * 1e6)
+    knots = round(start_time_s * 1e6) + step_us * np.arange(len(pdm_poses), dtype=np.float64)
+    query = devkit_sample_times(start_time_s, config)
+    return poses_to_states(sample_poses(knots, pdm_poses, query))
