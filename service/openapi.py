@@ -140,21 +140,14 @@ def document_errors(
             codes = declared.get((method, path), set()) | set(MIDDLEWARE_ERRORS)
             if is_protected(path):
                 codes.add(AUTH_ERROR)
-            responses = operation["responses"]
-            for status in [s for s in responses if int(s) >= 400 and int(s) not in codes]:
-                del responses[status]
-            for code in sorted(codes):
-                responses.setdefault(
-                    str(code),
-                    {
-                        "description": ERROR_DESCRIPTIONS[code],
-                        "content": {
-                            "application/json": {
-                                "schema": {"$ref": REF_TEMPLATE.format(model=model)}
-                            }
-                        },
+            responses = {s: r for s, r in operation["responses"].items() if int(s) < 400}
+            for code in codes:
+                responses[str(code)] = {
+                    "description": ERROR_DESCRIPTIONS[code],
+                    "content": {
+                        "application/json": {"schema": {"$ref": REF_TEMPLATE.format(model=model)}}
                     },
-                )
+                }
             operation["responses"] = dict(sorted(responses.items()))
     text = json.dumps(doc["paths"])
     for name in UNUSED_COMPONENTS:

@@ -169,7 +169,8 @@ class BevSemanticOut(BaseModel):
 
     png: str = Field(
         description="base64 PNG, 8-bit palette: each pixel's value is its class index; row 0 "
-        "is the far edge (x = x_range_m[1]), column 0 the left edge (y = y_range_m[1])"
+        "is the far edge (x = x_range_m[1]), column 0 the left edge (y = y_range_m[1])",
+        json_schema_extra={"contentEncoding": "base64", "contentMediaType": "image/png"},
     )
     classes: list[str] = Field(description="class name of each pixel value")
     height: int = Field(description="rows (along x)")
