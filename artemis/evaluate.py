@@ -31,6 +31,7 @@ from artemis.world.navsim.scene import Scene, SceneLoader
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.evaluate import NAVTEST_FILTER, evaluate, select_tokens, summary_table
 from artemis.world.scoring.planners import BUILTIN, TrajectoriesPlanner, builtin_planner
+from artemis.world.scoring.trajectory import TrajectoryError
 
 PLANNERS = (*BUILTIN, "ego-mlp")
 MODEL_BATCH = 4  # scenes per forward pass of the checkpoint / bundle planners
@@ -251,7 +252,11 @@ def main(argv: list[str] | None = None) -> int:
     elif args.planner == "ego-mlp":
         planner = _ego_mlp(args, tokens)
     elif args.trajectories is not None:
-        planner = TrajectoriesPlanner.from_file(args.trajectories, config)
+        try:
+            planner = TrajectoriesPlanner.from_file(args.trajectories, config)
+        except TrajectoryError as exc:
+            print(f"artemis eval: {exc}", file=sys.stderr)
+            return 2
     else:
         planner = _model_planner(args, tokens, routing)
     with warnings.catch_warnings(record=True) as caught:

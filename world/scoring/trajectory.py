@@ -11,13 +11,19 @@ from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.simulation import poses_to_states
 from artemis.world.scoring.states import HEADING, X, Y, principal_value, to_global
 
+# A pose farther than this from the ego (x or y, ego frame) is refused: no 4 s plan gets there,
+# and from ~1e10 m on the tracker's least-squares fit is decided by rounding (the devkit's and
+# ours then disagree; up to 1e6 m they agree to the bit).
+MAX_POSE_M = 1.0e4
+
 
 class TrajectoryError(ValueError):
-    """A planned trajectory has the wrong shape or non-finite values."""
+    """A planned trajectory has the wrong shape, non-finite or out-of-range values."""
 
 
 def check_poses(poses: Any, config: ScoringConfig, what: str = "trajectory") -> np.ndarray:
-    """``poses`` as a float [trajectory_poses, 3] array; raises naming ``what`` if it is not one."""
+    """``poses`` as a float [trajectory_poses, 3] array of finite values, x and y within
+    :data:`MAX_POSE_M` of the ego; raises naming ``what`` if it is not one."""
     try:
         arr = np.asarray(poses, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -32,6 +38,12 @@ def check_poses(poses: Any, config: ScoringConfig, what: str = "trajectory") -> 
     if not np.isfinite(arr).all():
         bad = sorted({int(i) for i in np.argwhere(~np.isfinite(arr))[:, 0]})
         raise TrajectoryError(f"{what}: non-finite values in pose(s) {bad}")
+    far = np.abs(arr[:, :2]) > MAX_POSE_M
+    if far.any():
+        bad = sorted({int(i) for i in np.argwhere(far)[:, 0]})
+        raise TrajectoryError(
+            f"{what}: pose(s) {bad} out of range: x or y beyond {MAX_POSE_M:g} m of the ego"
+        )
     return arr
 
 
