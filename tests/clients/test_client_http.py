@@ -19,6 +19,7 @@ import httpx
 import numpy as np
 import pytest
 from PIL import Image
+from schema_types import property_types
 from service_bundle import CAMERAS, SCENE_SPLIT, offline_plan, scene_points
 from service_server import ServerProcess, free_port
 
@@ -393,3 +394,8 @@ def test_client_models_match_the_server_openapi(server: ServerProcess, name: str
     client_schema = getattr(client_models, name).model_json_schema()
     assert set(client_schema["properties"]) == set(server_schema["properties"]), name
     assert set(client_schema.get("required", [])) == set(server_schema.get("required", [])), name
+    # Types too (tests/clients/schema_types.py): the SDK parses what the server sends, and
+    # sends what the server takes, field by field.
+    client_types, server_types = property_types(client_schema), property_types(server_schema)
+    for field, server_type in server_types.items():
+        assert client_types[field] == server_type, f"{name}.{field}"
