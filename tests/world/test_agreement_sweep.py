@@ -1,0 +1,138 @@
+"""scripts/agreement_sweep.py (issue 32): its pieces, and a slice of the sweep against the official
+NAVSIM devkit.
+
+The slice generates two logs (a cross with a left turn, a merge; their traffic densities
+differ), scores the first tokens with human, constant velocity and every adversarial family,
+with the human filter on and off, and holds every sub-metric of every token to the devkit's
+within 1e-6; non-finite plans must be refused by both, out-of-range ones by ours. It is skipped,
+with its reason, where ``ARTEMIS_NAVSIM_PYTHON`` names no devkit python (.ci/run builds one).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from script_loader import SCRIPTS, load_script
+
+sys.path.insert(0, str(SCRIPTS))
+
+from artemis.world.layouts import LAYOUTS
+from artemis.world.scoring.trajectory import MAX_POSE_M
+from artemis.world.synthetic.config import TURNS
+
+compare = load_script("agreement_compare")
+planners = load_script("agreement_planners")
+sweep = load_script("agreement_sweep")
+
+ENV_VAR = "ARTEMIS_NAVSIM_PYTHON"
+SKIP_REASON = (
+    f"the official NAVSIM devkit is not configured: set {ENV_VAR} to the python of an "
+    "environment where navsim and nuplan-devkit import (scripts/install_navsim_agent.sh adds "
+    "this project); .ci/run builds one"
+)
+PYTHON = os.environ.get(ENV_VAR) or None
+SLICE_TOKENS = 12
+
+
+def test_compare_reports_max_differences_and_every_mismatch():
+    ours = {"a": {"m": 1.0, "n": math.nan}, "b": {"m": 0.5, "n": 2.0}, "c": {"m": 1.0, "n": 1.0}}
+    official = {"a": {"m": 1.0, "n": None}, "b": {"m": 0.5 + 1e-9, "n": math.nan}}
+    worst, found = compare.compare(ours, official, {"m": "m", "n": "n"}, 1e-6)
+    assert worst["m"] == pytest.approx(1e-9) and worst["n"] is None  # None: a NaN on one side
+    assert {(f["token"], f["metric"]) for f in found} == {("b", "n"), ("c", "valid")}
+    running = {"m": 0.0}
+    compare.merge_worst(running, worst)
+    assert running == {"m": pytest.approx(1e-9), "n": None}
+
+
+def test_mixes_cover_every_layout_turn_and_density():
+    mixes = sweep.plan_mixes(3, LAYOUTS)
+    assert {m.layout for m in mixes} == set(LAYOUTS)
+    assert {m.turn for m in mixes if m.layout in sweep.JUNCTIONS} == set(TURNS)
+    for layout in LAYOUTS:
+        assert {m.density for m in mixes if m.layout == layout} == set(sweep.DENSITIES)
+    assert sum(mixes.values()) == 3 * (3 + 3 * 3)
+    one = sweep.plan_mixes(1, LAYOUTS)  # a log per (layout, turn), densities still spread
+    assert {m.density for m in one} == set(sweep.DENSITIES)
+
+
+class _Cache:
+    """The parts of a metric cache the adversarial families read, on a straight road."""
+
+    def __init__(self, token: str):
+        from artemis.world.scoring.observation import Observation, OccupancyFrame, Path
+        from artemis.world.scoring.states import box_polygon
+
+        self.token = token
+        self.initial_state = np.zeros(11)
+        self.initial_state[3] = 8.0
+        lead = box_polygon(20.0, 0.0, 0.0, 4.5, 2.0)
+        side = box_polygon(5.0, 3.5, 0.0, 4.5, 2.0)
+        frames = [OccupancyFrame(["lead", "side"], [lead, side]) for _ in range(51)]
+        objects = {t: type("Obj", (), {"is_agent": True})() for t in ("lead", "side")}
+        centerline = Path(np.array([[-10.0, 0.0, 0.0], [500.0, 0.0, 0.0]]))
+        self.context = type(
+            "Ctx", (), {"observation": Observation(frames, objects), "centerline": centerline}
+        )()
+
+
+def test_adversarial_plans_are_in_range_float32_and_reach_their_edge_cases():
+    config = sweep.ScoringConfig()
+    seen: dict[str, set] = {}
+    for i in range(200):
+        cache = _Cache(f"{i:016x}")
+        for family, variants in planners.FAMILIES.items():
+            name, poses = planners.adversarial_plan(variants, cache, config)
+            seen.setdefault(family, set()).add(name)
+            assert poses.shape == (8, 3) and np.isfinite(poses).all()
+            assert np.abs(poses[:, :2]).max() <= MAX_POSE_M
+            assert np.array_equal(poses, poses.astype(np.float32).astype(np.float64))
+    assert seen == {f: {n for n, _ in v} for f, v in planners.FAMILIES.items()}  # all drawn
+    cache = _Cache("0")
+    rear = dict(planners.FAMILIES["adv-collide"])["rear-end"](cache, config)
+    assert np.hypot(rear[-1, 0] - (20.0 + 0.0 - 1.461), rear[-1, 1]) < 0.5  # into the lead car
+    side = dict(planners.FAMILIES["adv-collide"])["side"](cache, config)
+    assert side[-1, 1] == pytest.approx(3.5, abs=0.1)  # into the neighbour
+    back = dict(planners.FAMILIES["adv-stop"])["reverse-2mps"](cache, config)
+    assert back[-1, 0] == pytest.approx(-8.0)
+    assert (
+        planners.pick("abc", planners.FAMILIES["adv-speed"])[0]
+        == planners.pick("abc", planners.FAMILIES["adv-speed"])[0]
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(PYTHON is None, reason=SKIP_REASON)
+def test_slice_agrees_with_the_official_devkit(tmp_path: Path):
+    adversarial = ",".join(planners.FAMILIES)
+    args = ["--out", str(tmp_path), "--layouts", "cross,merge", "--turns", "left"]
+    args += ["--max-tokens", str(SLICE_TOKENS), "--no-sensors", "--no-navsim-agents"]
+    args += ["--planners", f"human,constant-velocity,{adversarial}", "--seed", "32100"]
+    code = sweep.main(args)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["mismatches"] == [], summary["mismatches"][:10]
+    assert code == 0
+    assert summary["generated"]["tokens"] == SLICE_TOKENS
+    for comparison, worst in summary["comparisons"].items():
+        for metric, value in worst.items():
+            assert value is not None and value <= 1e-6, (comparison, metric, value)
+    for planner, settings in summary["per_planner"].items():
+        for key, setting in settings.items():
+            assert setting["tokens"] == SLICE_TOKENS, (planner, key)
+            assert not setting["refused_by_one_side"], (planner, key)
+    non_finite = summary["refusals"]["non_finite"]
+    assert set(non_finite["ours_refused"]) == set(non_finite["plans"])
+    assert set(non_finite["official_script"]["tokens_failed"]) == set(non_finite["plans"])
+    assert non_finite["official_script"]["exit_code"] != 0  # the devkit's run aborts
+    assert non_finite["ours_cli"]["exit_code"] == 2
+    assert "non-finite values" in non_finite["ours_cli"]["message"]
+    out_of_range = summary["refusals"]["out_of_range"]
+    assert set(out_of_range["ours_refused"]) == set(out_of_range["plans"])
+    assert "out of range" in out_of_range["ours_cli"]["message"]
+    assert out_of_range["official_script"]["tokens_scored"] == sorted(out_of_range["plans"])
