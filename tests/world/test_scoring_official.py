@@ -5,15 +5,15 @@ from __future__ import annotations
 import csv
 import math
 
-import numpy as np
 import pytest
 
 from artemis.world.navsim.scene import SceneFilter, SceneLoader
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.metric_cache import build_metric_cache
 from artemis.world.scoring.pdm_score import EPDMS_COLUMNS, finalize_rows, score_trajectory
+from artemis.world.scoring.planners import navsim_constant_velocity_poses
 
-TOL = 1e-3
+TOL = 1e-6  # measured: 0 on every token and sub-metric (issue 32)
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +35,8 @@ def _score(cfg, caches, planner):
 
 
 def _constant_velocity(cache):
-    speed = float(np.hypot(*cache.initial_state[3:5]))
-    return np.array([[(i + 1) * 0.5 * speed, 0.0, 0.0] for i in range(8)])
+    """navsim's agent's poses, from the (float32) ego velocity of the initial state."""
+    return navsim_constant_velocity_poses(cache.initial_state[3:5], ScoringConfig())
 
 
 @pytest.mark.parametrize(
