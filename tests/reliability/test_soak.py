@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import pytest
 from load import soak, soak_mix
 from service_bundle import BundleFiles, plan_body
 from service_server import serve_until_done
@@ -18,6 +19,10 @@ CLIENTS = 4
 DURATION_S = float(os.environ.get("ARTEMIS_SOAK_S", "60"))
 WARMUP_S = DURATION_S / 4
 MAX_RSS_GROWTH = 0.10
+# Flat descriptor counts need the cores to itself: a starved server still holds the sockets of
+# answers its clients gave up waiting for (seen once at load 8: 14 -> 16 descriptors, no
+# error), so `make test` runs it after the parallel part, alone.
+pytestmark = pytest.mark.exclusive
 
 
 def test_soak_four_clients(bundle_files: BundleFiles, scene_dir: Path, tmp_path: Path) -> None:
