@@ -4,8 +4,9 @@ request rates, p50 / p99 / max latency at each, and the highest rate whose p99 s
 
 Open loop (arrivals at exponential intervals, whatever the answers do), as a fleet of
 simulation workers or vehicles sends: closed-loop clients would slow down with the server and
-hide its queue. The request is the example scene (three front cameras at their native size and
-its LiDAR), sent as the SDK sends it. JSON to ``bench/results/capacity_<bundle>.json``.
+hide its queue. The request is the example scene (three front cameras and its LiDAR), encoded
+once as the SDK's binary body and sent by a pool of client threads on this same machine (their
+CPU is part of what the cores carry: a client elsewhere would leave the replica more). JSON to ``bench/results/capacity_<bundle>.json``.
 
     .venv/bin/python bench/bench_capacity.py --bundle bundles/artemis-demo --rates 5 10 20 30
 """
@@ -13,57 +14,62 @@ its LiDAR), sent as the SDK sends it. JSON to ``bench/results/capacity_<bundle>.
 from __future__ import annotations
 
 import argparse
+import queue
 import sys
 import threading
 import time
 from pathlib import Path
 
+import httpx
 import numpy as np
 from http_server import running
 from results_io import emit, machine
 
 from artemis_client import ArtemisClient, request_from_folder
-from artemis_client._core import RetryPolicy
+from artemis_client.binary import binary_plan_body
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "examples" / "scene"
 P99_OVER_P50 = 2.0
 
 
-def offered(url: str, rate: float, seconds: float, seed: int) -> dict:
-    """Poisson arrivals at ``rate`` req/s for ``seconds``; every answer's latency."""
-    request = request_from_folder(SCENE).build()
+def offered(url: str, rate: float, seconds: float, seed: int, senders: int) -> dict:
+    """Poisson arrivals at ``rate`` req/s for ``seconds``, sent by ``senders`` threads with a
+    kept-alive connection each; a request's latency runs from its arrival time, so time spent
+    waiting for a free sender counts (no coordinated omission)."""
+    body, headers = binary_plan_body(request_from_folder(SCENE).build())
     rng = np.random.default_rng(seed)
-    gaps = rng.exponential(1.0 / rate, size=int(rate * seconds * 2) + 10)
-    starts = np.cumsum(gaps)
+    starts = np.cumsum(rng.exponential(1.0 / rate, size=int(rate * seconds * 2) + 10))
     starts = starts[starts < seconds]
+    arrivals: queue.Queue[float | None] = queue.Queue()
     latencies: list[float] = []
-    errors: list[str] = []
+    statuses: list[int] = []
     lock = threading.Lock()
-    local = threading.local()
+    t0 = time.perf_counter() + 0.2
 
-    def one() -> None:
-        if not hasattr(local, "client"):
-            local.client = ArtemisClient(url, timeout_s=60, retry=RetryPolicy(max_retries=0))
-        begin = time.perf_counter()
-        try:
-            local.client.plan(request)
-        except Exception as exc:  # counted, not raised: the load goes on
-            with lock:
-                errors.append(type(exc).__name__)
-            return
-        with lock:
-            latencies.append(time.perf_counter() - begin)
+    def sender() -> None:
+        with httpx.Client(base_url=url, timeout=60.0) as client:
+            while (start := arrivals.get()) is not None:
+                delay = t0 + start - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                try:
+                    status = client.post("/plan", content=body, headers=headers).status_code
+                except httpx.HTTPError:
+                    status = 0
+                done = time.perf_counter() - (t0 + start)
+                with lock:
+                    statuses.append(status)
+                    if status == 200:
+                        latencies.append(done)
 
-    threads: list[threading.Thread] = []
-    t0 = time.perf_counter()
+    threads = [threading.Thread(target=sender) for _ in range(senders)]
     for start in starts:
-        delay = t0 + start - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
-        thread = threading.Thread(target=one)
+        arrivals.put(float(start))
+    for _ in threads:
+        arrivals.put(None)
+    for thread in threads:
         thread.start()
-        threads.append(thread)
     for thread in threads:
         thread.join()
     wall = time.perf_counter() - t0
@@ -71,8 +77,8 @@ def offered(url: str, rate: float, seconds: float, seed: int) -> dict:
     return {
         "offered_rps": rate,
         "sent": len(starts),
-        "answered": len(latencies),
-        "errors": len(errors),
+        "answered_200": len(latencies),
+        "statuses": {str(k): statuses.count(k) for k in sorted(set(statuses))},
         "achieved_rps": len(latencies) / wall,
         "p50_ms": float(np.percentile(ms, 50)) if len(ms) else None,
         "p99_ms": float(np.percentile(ms, 99)) if len(ms) else None,
@@ -86,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rates", type=float, nargs="+", default=[5, 10, 15, 20, 25, 30])
     p.add_argument("--seconds", type=float, default=10.0, help="per rate")
     p.add_argument("--warmup", type=int, default=10, help="requests before measuring")
+    p.add_argument("--senders", type=int, default=8, help="client threads, one connection each")
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     out = args.out or ROOT / "bench" / "results" / f"capacity_{args.bundle.name}.json"
@@ -109,15 +116,12 @@ def main(argv: list[str] | None = None) -> int:
             for _ in range(args.warmup):
                 client.plan(request)
         for k, rate in enumerate(sorted(args.rates)):
-            levels.append(offered(server["url"], rate, args.seconds, seed=k))
+            levels.append(offered(server["url"], rate, args.seconds, k, args.senders))
             print(levels[-1], flush=True)
     within = [
         lvl
         for lvl in levels
-        if lvl["errors"] == 0
-        and lvl["p50_ms"]
-        and lvl["p99_ms"] <= P99_OVER_P50 * lvl["p50_ms"]
-        and lvl["achieved_rps"] >= 0.9 * lvl["offered_rps"]
+        if lvl["answered_200"] == lvl["sent"] and lvl["p99_ms"] <= P99_OVER_P50 * lvl["p50_ms"]
     ]
     result = {
         "what": "one replica under open-loop Poisson load: latency by offered rate",
