@@ -6,6 +6,8 @@ counter-clockwise from the x axis, in radians.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -16,14 +18,18 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
 
 
 def yaw_from_quaternion(q: np.ndarray) -> float:
-    """Yaw of a ``[w, x, y, z]`` quaternion, equal to ``pyquaternion.Quaternion(*q).yaw_pitch_roll[0]``."""
+    """Yaw of a ``[w, x, y, z]`` quaternion, equal to the bit to
+    ``pyquaternion.Quaternion(*q).yaw_pitch_roll[0]`` (what navsim reads ego headings with): like
+    it, a quaternion within 1e-14 of unit length is used as it is, any other one normalised."""
     q = np.asarray(q, dtype=np.float64).reshape(-1)
     if q.shape != (4,):
         raise ValueError(f"quaternion must have 4 entries [w, x, y, z], got shape {q.shape}")
-    norm = np.linalg.norm(q)
-    if not np.isfinite(norm) or norm == 0.0:
+    squares = float(np.dot(q, q))
+    if not np.isfinite(squares) or squares == 0.0:
         raise ValueError(f"quaternion {q.tolist()} has zero or non-finite norm")
-    w, x, y, z = q / norm
+    if abs(1.0 - squares) >= 1e-14:
+        q = q / math.sqrt(squares)
+    w, x, y, z = q
     return float(np.arctan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 

@@ -9,7 +9,7 @@ from scipy.interpolate import interp1d
 
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.simulation import poses_to_states
-from artemis.world.scoring.states import HEADING, X, Y, principal_value, to_global
+from artemis.world.scoring.states import HEADING, X, Y, principal_value
 
 # A pose farther than this from the ego (x or y, ego frame) is refused: no 4 s plan gets there,
 # and from ~1e10 m on the tracker's least-squares fit is decided by rounding (the devkit's and
@@ -67,6 +67,22 @@ def sample_poses(knots_us: np.ndarray, poses: np.ndarray, query_us: np.ndarray) 
     return np.column_stack([xy, heading])
 
 
+def devkit_to_global(origin: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Local [N, 3] poses -> global, as nuPlan's ``relative_to_absolute_poses`` computes them:
+    3x3 transforms (each pose's cos and sin taken one by one) multiplied with numpy's matmul,
+    the heading the arctan2 of the product's rotation, so the bits are the devkit's."""
+
+    def matrix(x: float, y: float, heading: float) -> np.ndarray:
+        c, s = np.cos(heading), np.sin(heading)
+        return np.array([[c, -s, x], [s, c, y], [0.0, 0.0, 1.0]])
+
+    relative = np.array([matrix(*pose) for pose in np.asarray(local, dtype=np.float64)])
+    absolute = matrix(*np.asarray(origin, dtype=np.float64)) @ relative
+    return np.column_stack(
+        [absolute[:, 0, 2], absolute[:, 1, 2], np.arctan2(absolute[:, 1, 0], absolute[:, 0, 0])]
+    )
+
+
 def reference_states(
     initial_state: np.ndarray,
     local_poses: np.ndarray,
@@ -75,13 +91,14 @@ def reference_states(
 ) -> np.ndarray:
     """Planner poses (local, 0.5 s apart) -> [41, 11] reference states at 10 Hz from t0.
 
-    As the devkit: the true initial pose is prepended, the poses are made global, stamped as
+    As the devkit: the true initial pose is prepended, the poses are made global
+    (:func:`devkit_to_global`), stamped as
     ``transform_trajectory`` does (pose k at ``int((t0 + k·0.5)·1e6)`` µs, t0 the token's
     timestamp ``start_time_s``) and sampled at :func:`devkit_sample_times`; velocities are left
     0 (only poses drive the LQR).
     """
     origin = initial_state[[X, Y, HEADING]]
-    poses = np.concatenate([origin[None], to_global(origin, local_poses)])
+    poses = np.concatenate([origin[None], devkit_to_global(origin, local_poses)])
     step = config.trajectory_interval
     offsets = np.arange(0.0, len(local_poses) * step, step) + step
     start_us = round(start_time_s * 1e6)
