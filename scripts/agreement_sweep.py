@@ -26,7 +26,9 @@ the baseline planners, the shipped bundle and adversarial plans.
 
 The summary holds, per comparison (EPDMS v2 with the human filter on / off, PDMS v1.1's NC and
 DAC, navsim's agents), the max absolute difference per sub-metric and every mismatching
-(token, planner, metric) beyond ``--tolerance``.
+(token, planner, metric) beyond ``--tolerance``. Mismatches are scored again by the devkit with
+BLAS on 2 threads instead of 1: where that moves the devkit's own value to ours, the devkit does
+not determine it (``undetermined``, with ``comparisons_determined`` leaving those out).
 """
 
 from __future__ import annotations
@@ -193,10 +195,12 @@ class Devkit:
             "MKL_NUM_THREADS": "1",
         }
 
-    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+    def start(self, name: str, args: list[str], threads: int = 1) -> subprocess.Popen:
+        """Run the devkit's python on ``args``; BLAS (OpenBLAS) with ``threads`` threads."""
+        env = {**self.env(), "OMP_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": str(threads)}
         log = (self.logs / f"{name}.log").open("w")
         return subprocess.Popen(
-            [str(self.python), *args], stdout=log, stderr=subprocess.STDOUT, env=self.env()
+            [str(self.python), *args], stdout=log, stderr=subprocess.STDOUT, env=env
         )
 
     def script(self, name: str, script: str, *overrides: str) -> subprocess.Popen:
@@ -443,7 +447,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[{_clock()}] official scored every planner", flush=True)
 
     label = {t: logs_mix[log] for t, log in logs.items()}
-    summary = summarize(args, ours, theirs, label, variants)
+    agents = {} if args.no_navsim_agents else navsim_agents(devkit, subset, ours)
+    summary = summarize(args, ours, theirs, agents, label, variants)
+    if summary["mismatches"]:
+        undetermined = recheck(devkit, work, summary["mismatches"], logs, args.tolerance)
+        if undetermined:
+            skip = {(m["planner_key"], m["setting"], m["token"]) for m in undetermined}
+            again = summarize(args, ours, theirs, agents, label, variants, skip)
+            summary["comparisons_determined"] = again["comparisons"]
+            summary["mismatches"] = again["mismatches"]
+        summary["undetermined"] = undetermined
     summary["generated"] = {
         "logs": len(logs_mix),
         "tokens": len(tokens),
@@ -452,10 +465,6 @@ def main(argv: list[str] | None = None) -> int:
             for m, n in sorted(mixes.items(), key=lambda x: x[0].name)
         },
     }
-    if not args.no_navsim_agents:
-        summary["comparisons"]["navsim_agents"] = navsim_agents(
-            args, devkit, subset, ours, summary["mismatches"], label
-        )
     if not args.no_refusals:
         summary["refusals"] = refusals(work, caches, devkit)
     summary["seconds"] = round(time.monotonic() - started)
@@ -467,8 +476,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if not summary["mismatches"] else 1
 
 
-def summarize(args, ours, theirs, label: dict[str, str], variants) -> dict[str, Any]:
-    """Max differences per comparison and sub-metric, per planner, and every mismatch."""
+def summarize(
+    args,
+    ours: dict,
+    theirs: dict,
+    agents: dict[str, dict],
+    label: dict[str, str],
+    variants: dict,
+    skip: frozenset | set = frozenset(),
+) -> dict[str, Any]:
+    """Max differences per comparison and sub-metric, per planner, and every mismatch, leaving
+    out the (planner, setting, token) triples of ``skip``."""
     pairs_v2 = {c: c for c in EPDMS}
     comparisons: dict[str, dict[str, Any]] = {
         "epdms_filter_on": {},
@@ -477,26 +495,32 @@ def summarize(args, ours, theirs, label: dict[str, str], variants) -> dict[str, 
     }
     per_planner: dict[str, dict[str, Any]] = {}
     mismatches: list[dict[str, Any]] = []
+
+    def hold(name, key, comparison, rows, official, pairs, shown) -> None:
+        kept = [t for t in sorted(set(rows) | set(official)) if (name, key, t) not in skip]
+        worst, found = compare(rows, official, pairs, args.tolerance, kept)
+        merge_worst(comparisons.setdefault(comparison, {}), worst)
+        for m in found:
+            m.update(planner=shown, comparison=comparison, mix=label.get(m["token"]))
+            m.update(planner_key=name, setting=key)
+        mismatches.extend(found)
+
     for name, settings in ours.items():
         per_planner[name] = {}
         for key, (rows, errors) in settings.items():
             official = theirs[name][key]
-            cases = [(f"epdms_{key}", pairs_v2)]
+            hold(name, key, f"epdms_{key}", rows, official["rows"], pairs_v2, name)
             if key == "filter_off":
-                cases.append(("pdms_v1.1", PDMS_V1_PAIRS))
-            for comparison, pairs in cases:
-                worst, found = compare(rows, official["rows"], pairs, args.tolerance)
-                merge_worst(comparisons[comparison], worst)
-                for m in found:
-                    m.update(planner=name, comparison=comparison, mix=label.get(m["token"]))
-                mismatches += found
-            refused = sorted(set(errors) ^ set(official["errors"]))
+                hold(name, key, "pdms_v1.1", rows, official["rows"], PDMS_V1_PAIRS, name)
             per_planner[name][key] = {
                 "tokens": len(rows),
                 "refused_ours": len(errors),
                 "refused_official": len(official["errors"]),
-                "refused_by_one_side": refused,
+                "refused_by_one_side": sorted(set(errors) ^ set(official["errors"])),
             }
+    for name, rows in agents.items():
+        shown = f"{name} (navsim's {NAVSIM_AGENTS[name]})"
+        hold(name, "filter_on", "navsim_agents", ours[name]["filter_on"][0], rows, pairs_v2, shown)
     return {
         "command": "scripts/agreement_sweep.py " + " ".join(sys.argv[1:]),
         "tolerance": args.tolerance,
@@ -513,10 +537,10 @@ def summarize(args, ours, theirs, label: dict[str, str], variants) -> dict[str, 
     }
 
 
-def navsim_agents(args, devkit, tokens, ours, mismatches, label) -> dict[str, Any]:
-    """navsim's human and constant-velocity agents through the one-stage script itself, held to
-    our planners of the same name (human filter on)."""
-    worst: dict[str, Any] = {}
+def navsim_agents(devkit: Devkit, tokens: list[str] | None, ours: dict) -> dict[str, dict]:
+    """navsim's human and constant-velocity agents through the one-stage script itself (human
+    filter on), to be held to our planners of the same name: ``{planner: official rows}``."""
+    out = {}
     for planner, agent in NAVSIM_AGENTS.items():
         if planner not in ours:
             continue
@@ -530,20 +554,52 @@ def navsim_agents(args, devkit, tokens, ours, mismatches, label) -> dict[str, An
             *_token_override(tokens),
         )
         _wait(proc, devkit, name)
-        official = read_official_csv(devkit.exp, name)
-        diff, found = compare(
-            ours[planner]["filter_on"][0], official, {c: c for c in EPDMS}, args.tolerance
-        )
-        merge_worst(worst, diff)
-        for m in found:
-            m.update(
-                planner=f"{planner} (navsim's {agent})",
-                comparison="navsim_agents",
-                mix=label.get(m["token"]),
-            )
-        mismatches += found
-        print(f"[{_clock()}] navsim's {agent} compared", flush=True)
-    return worst
+        out[planner] = read_official_csv(devkit.exp, name)
+        print(f"[{_clock()}] navsim's {agent} scored", flush=True)
+    return out
+
+
+def _same(a: Any, b: Any, tolerance: float) -> bool:
+    a, b = (math.nan if v is None else float(v) for v in (a, b))
+    return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= tolerance
+
+
+def recheck(
+    devkit: Devkit, work: Path, mismatches: list[dict], logs: dict[str, str], tolerance: float
+) -> list[dict]:
+    """The mismatches the devkit does not determine: its logs scored again by the devkit with
+    BLAS on 2 threads instead of 1, where the devkit's own value moves to ours. (A track dead
+    ahead is ahead or ignored by the last bit of a dot product, and OpenBLAS's SVD in the
+    tracker's least-squares fit rounds differently with the thread count.)"""
+    keys = {(m["planner_key"], m["setting"]) for m in mismatches if m["metric"] != "valid"}
+    if not keys:
+        return []
+    wanted = {logs[m["token"]] for m in mismatches}
+    job = {
+        "split": SPLIT,
+        "planners": {p: str(work / "trajectories" / f"{p}.json") for p, _ in keys},
+        "filters": sorted({s == "filter_on" for _, s in keys}),
+        "tokens": [t for t, log in logs.items() if log in wanted],
+    }
+    (work / "recheck-job.json").write_text(json.dumps(job))
+    out = work / "official-2-threads.json"
+    driver = str(Path(__file__).resolve().parent / "agreement_official.py")
+    proc = devkit.start("official-2-threads", [driver, str(work / "recheck-job.json"), str(out)], 2)
+    _wait(proc, devkit, "official-2-threads")
+    other = json.loads(out.read_text())
+    found = []
+    for m in mismatches:
+        if m["metric"] == "valid":
+            continue
+        row = other[m["planner_key"]][m["setting"]]["rows"].get(m["token"], {})
+        column = PDMS_V1_PAIRS.get(m["metric"], m["metric"])
+        if column not in row:
+            continue
+        alt = row[column]
+        if not _same(alt, m["official"], tolerance) and _same(alt, m["ours"], tolerance):
+            found.append({**m, "official_2_threads": alt})
+    print(f"[{_clock()}] rechecked {len(mismatches)} mismatches: {len(found)} undetermined")
+    return found
 
 
 def report(summary: dict[str, Any]) -> str:
@@ -551,6 +607,8 @@ def report(summary: dict[str, Any]) -> str:
     for comparison, worst in summary["comparisons"].items():
         shown = ", ".join(f"{k} {'inf' if v is None else f'{v:.1e}'}" for k, v in worst.items())
         lines.append(f"{comparison}: max |diff| {shown}")
+    undetermined = summary.get("undetermined", [])
+    lines.append(f"undetermined by the devkit (BLAS threads): {len(undetermined)}")
     lines.append(f"mismatches beyond {summary['tolerance']}: {len(summary['mismatches'])}")
     lines += [
         f"  {m['planner']} {m['comparison']} {m['token']} {m['metric']}: "

@@ -136,3 +136,39 @@ def test_slice_agrees_with_the_official_devkit(tmp_path: Path):
     assert set(out_of_range["ours_refused"]) == set(out_of_range["plans"])
     assert "out of range" in out_of_range["ours_cli"]["message"]
     assert out_of_range["official_script"]["tokens_scored"] == sorted(out_of_range["plans"])
+
+
+# A mismatch the medium sweep found (docs/scoring-agreement.md): the rear-end plan at a dense
+# crossing, TTC 1 in ours (one ulp of ego heading) where the devkit scores 0 at any BLAS thread
+# count; the devkit's row, pinned.
+SWEEP_TOKEN = ("cross", "straight", "dense", 32002, "b632a95083150c6d")
+SWEEP_OFFICIAL = {
+    "no_at_fault_collisions": 0.0,
+    "drivable_area_compliance": 1.0,
+    "driving_direction_compliance": 1.0,
+    "traffic_light_compliance": 1.0,
+    "ego_progress": 1.0,
+    "time_to_collision_within_bound": 0.0,
+    "lane_keeping": 1.0,
+    "history_comfort": 1.0,
+}
+
+
+def test_a_sweep_mismatch_token_scores_as_the_devkit(tmp_path: Path):
+    from artemis.world.navsim.scene import SceneLoader
+    from artemis.world.scoring.evaluate import NAVTEST_FILTER
+    from artemis.world.scoring.metric_cache import build_metric_cache
+    from artemis.world.scoring.pdm_score import score_trajectory
+    from artemis.world.synthetic.generate import generate_split
+
+    layout, turn, density, seed, token = SWEEP_TOKEN
+    mix = sweep.Mix(layout, turn, density)
+    list(generate_split(tmp_path, mix.name, 1, seed, sweep.world_config(mix), sensors=False))
+    loader = SceneLoader(tmp_path, mix.name, NAVTEST_FILTER)
+    assert token in loader.tokens, "the generator changed: re-pin from a sweep run"
+    config = sweep.ScoringConfig()
+    cache = build_metric_cache(loader.get_scene(token), config)
+    variant, poses = planners.adversarial_plan(planners.FAMILIES["adv-collide"], cache, config)
+    assert variant == "rear-end"
+    row = score_trajectory(cache, poses, config)
+    assert {k: row[k] for k in SWEEP_OFFICIAL} == SWEEP_OFFICIAL
