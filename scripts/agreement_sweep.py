@@ -533,8 +533,23 @@ def summarize(
         },
         "per_planner": per_planner,
         "variants": {k: dict(sorted(v.items())) for k, v in variants.items()},
+        "sub_metrics_below_1": coverage(theirs),
         "mismatches": mismatches,
     }
+
+
+def coverage(theirs: dict) -> dict[str, dict[str, int]]:
+    """How often each planner fails each sub-metric (the devkit's value below 1, human filter
+    off): which edge cases the sweep reaches."""
+    out = {}
+    for name, settings in theirs.items():
+        rows = settings["filter_off"]["rows"].values()
+        out[name] = {
+            c: sum(1 for r in rows if r[c] is not None and r[c] < 1.0)
+            for c in EPDMS
+            if c != "score"
+        }
+    return out
 
 
 def navsim_agents(devkit: Devkit, tokens: list[str] | None, ours: dict) -> dict[str, dict]:
