@@ -121,12 +121,14 @@ def main(argv: list[str] | None = None) -> int:
     within = [
         lvl
         for lvl in levels
-        if lvl["answered_200"] == lvl["sent"] and lvl["p99_ms"] <= P99_OVER_P50 * lvl["p50_ms"]
+        if lvl["answered_200"] == lvl["sent"]
+        and lvl["achieved_rps"] >= 0.9 * lvl["offered_rps"]  # keeping up, not saturated
+        and lvl["p99_ms"] <= P99_OVER_P50 * lvl["p50_ms"]
     ]
     result = {
         "what": "one replica under open-loop Poisson load: latency by offered rate",
         "command": "python bench/bench_capacity.py --bundle "
-        + str(args.bundle.relative_to(ROOT))
+        + str(args.bundle)
         + " --rates "
         + " ".join(f"{r:g}" for r in args.rates),
         "bundle": args.bundle.name,
