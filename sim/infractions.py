@@ -22,9 +22,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import shapely
 
 from artemis.sim.history import RolloutHistory
+from artemis.sim.metrics import direction_windows
 from artemis.sim.metrics_collisions import Box, find_collisions, frame_tracks
 from artemis.sim.metrics_config import CLSConfig
 from artemis.sim.metrics_map import RouteMap, route_map
@@ -100,28 +100,7 @@ def _against_traffic(
     centers: np.ndarray, route: Route, times: np.ndarray, cfg: CLSConfig
 ) -> np.ndarray:
     """[T] the window of ``driving_direction_compliance`` ending at each tick is ≤ -2 m."""
-    progress: list[float] = []
-    prev_distance: float | None = None
-    prev_id = route[0][0].id if route and route[0] else None
-    for xy, objs in zip(centers, route):
-        if not objs:
-            progress.append(0.0)
-            continue
-        if prev_id and objs[0].id == prev_id:
-            distance = float(objs[0].baseline.project(shapely.Point(xy[0], xy[1])))
-            made = distance - prev_distance if prev_distance is not None and distance else 0.0
-            progress.append(made)
-            prev_distance = distance
-        else:
-            prev_distance = None
-            progress.append(0.0)
-            prev_id = objs[0].id
-    time_us = np.round(times * 1e6)
-    step_us = float(np.mean(np.diff(time_us))) if len(times) > 1 else 1e5
-    horizon = int(cfg.driving_direction_horizon_s * 1e6 / step_us)
-    windows = np.array(
-        [sum(progress[max(0, i - horizon) : i + 1]) for i in range(len(progress))], dtype=float
-    )
+    windows = direction_windows(centers, route, np.round(times * 1e6), cfg)
     return windows <= -cfg.driving_direction_compliance
 
 

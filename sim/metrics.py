@@ -187,14 +187,15 @@ def _drivable_area(
     return far, outside_steps
 
 
-def _driving_direction(
+def direction_windows(
     centers: np.ndarray, route: Route, time_us: np.ndarray, cfg: CLSConfig
-) -> tuple[float, float]:
-    """(score, min progress along the lanes' direction over any 1 s window)
-    (``DrivingDirectionComplianceStatistics``)."""
+) -> np.ndarray:
+    """[T] the ego's progress along its lanes' direction over the ``driving_direction_horizon_s``
+    window ending at each step (``DrivingDirectionComplianceStatistics``); also what the
+    pictures mark as driving against traffic."""
     progress: list[float] = []
     prev_distance: float | None = None
-    prev_id = route[0][0].id if route[0] else None
+    prev_id = route[0][0].id if route and route[0] else None
     for xy, objs in zip(centers, route):
         if not objs:
             progress.append(0.0)
@@ -208,9 +209,19 @@ def _driving_direction(
             prev_distance = None
             progress.append(0.0)
             prev_id = objs[0].id
-    horizon = int(cfg.driving_direction_horizon_s * 1e6 / np.mean(np.diff(time_us)))
-    windows = [sum(progress[max(0, i - horizon) : i + 1]) for i in range(len(progress))]
-    worst = abs(min(windows))
+    step_us = float(np.mean(np.diff(time_us))) if len(time_us) > 1 else 1e5
+    horizon = int(cfg.driving_direction_horizon_s * 1e6 / step_us)
+    return np.array(
+        [sum(progress[max(0, i - horizon) : i + 1]) for i in range(len(progress))], dtype=float
+    )
+
+
+def _driving_direction(
+    centers: np.ndarray, route: Route, time_us: np.ndarray, cfg: CLSConfig
+) -> tuple[float, float]:
+    """(score, min progress along the lanes' direction over any 1 s window)
+    (``DrivingDirectionComplianceStatistics``)."""
+    worst = abs(float(min(direction_windows(centers, route, time_us, cfg))))
     if worst < cfg.driving_direction_compliance:
         score = 1.0
     elif worst < cfg.driving_direction_violation:
