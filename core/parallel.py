@@ -1,5 +1,6 @@
 """One way to run independent tasks on several workers, for every job that has many: closed-loop
-rollouts (``artemis sim``), scoring a split (``artemis eval``) and the feature cache.
+rollouts (``artemis sim``), scoring a split (``artemis eval``), the feature cache and generating
+a split of the synthetic world.
 
 Engines:
 

@@ -138,3 +138,17 @@ def test_constant_turn_rate_scores_the_split(navsim_micro, cache_dir, loader):
         assert np.allclose(planner.plan(scene, None), expected)
     _, result = _run(navsim_micro, planner, cache_dir)
     assert result.summary["valid"] == len(loader.tokens)
+
+
+def test_caches_built_on_ray_equal_the_process_pool_ones(navsim_micro, cache_dir, tmp_path):
+    """The metric caches go through the one runner (core/parallel.run_tasks): a local Ray
+    builds the same bytes as the process pool of the fixture."""
+    pytest.importorskip("ray", reason="Ray is the sim extra; pip install 'artemis-planner[sim]'")
+    tokens = sorted(read_index(cache_dir))[:3]
+    logs = build_caches(
+        navsim_micro, "mini", tmp_path, CFG, NAVTEST_FILTER, tokens, 2, False, engine="ray"
+    )
+    assert sorted(logs) == tokens
+    for token in tokens:
+        ours = cache_path(tmp_path, logs[token], token).read_bytes()
+        assert ours == cache_path(cache_dir, logs[token], token).read_bytes()

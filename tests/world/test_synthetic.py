@@ -175,6 +175,22 @@ def test_same_seed_gives_identical_bytes(tmp_path: Path) -> None:
     )
 
 
+def test_generation_workers_start_fresh(tmp_path: Path, monkeypatch) -> None:
+    """Workers are spawned, not forked: a parent's state does not reach them (a fork of a
+    process with other threads, Ray's after a Ray run, can deadlock on a lock held at fork time:
+    it hung a CI run). A patched simulator in this process would break forked workers."""
+    from artemis.world.synthetic import generate as generation
+
+    def broken(*args, **kwargs):
+        raise AssertionError("a generation worker inherited this process's state")
+
+    monkeypatch.setattr(generation, "simulate_log", broken)
+    summaries = list(generate_split(tmp_path, "fresh", 2, 7, tiny_config(), 2, sensors=False))
+    assert len(summaries) == 2
+    with pytest.raises(AssertionError, match="inherited"):
+        list(generate_split(tmp_path, "here", 1, 8, tiny_config(), 1, sensors=False))
+
+
 def test_splits_have_disjoint_seeds_tokens_and_layouts(
     world: tuple[Path, list[dict], list[dict]],
 ) -> None:

@@ -17,12 +17,12 @@ import os
 import pickle
 from collections import OrderedDict
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
+from artemis.core.parallel import run_tasks
 from artemis.world.navsim.scene import Scene, SceneFilter, SceneLoader
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.metric_cache import MetricCache, build_metric_cache
@@ -177,8 +177,11 @@ def build_caches(
     tokens: Sequence[str] | None = None,
     workers: int = 1,
     progress: bool = True,
+    engine: str = "auto",
+    ray_address: str | None = None,
 ) -> dict[str, str]:
-    """Build the missing caches of ``split`` (or of ``tokens``) under ``root``; ``{token: log}``."""
+    """Build the missing caches of ``split`` (or of ``tokens``) under ``root``; ``{token: log}``.
+    ``workers`` / ``engine`` / ``ray_address`` as :func:`artemis.core.parallel.run_tasks`."""
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     root = Path(root)
@@ -194,16 +197,14 @@ def build_caches(
     )
     bar = tqdm(total=len(todo), desc="metric cache", unit="token", disable=not progress)
     init = (Path(data_root), split, scene_filter, config, root)
+    if len(todo) <= 1:
+        engine, workers = "local", 1
     try:
-        if workers == 1 or len(todo) <= 1:
-            _init_worker(*init)
-            for task in todo:
-                _build_one(task)
-                bar.update()
-        else:
-            with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=init) as ex:
-                for _ in ex.map(_build_one, todo, chunksize=1):
-                    bar.update()
+        built = run_tasks(
+            _build_one, todo, workers, engine, ray_address, _init_worker, init, ordered=False
+        )
+        for _ in built:
+            bar.update()
     finally:
         bar.close()
         write_index(root, logs)

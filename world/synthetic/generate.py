@@ -16,13 +16,13 @@ import hashlib
 import json
 import shutil
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from artemis.core.parallel import run_tasks
 from artemis.world.layouts import LAYOUTS
 from artemis.world.scenarios import SCENARIO_DIR, write_scenario
 from artemis.world.synthetic.config import LOCATIONS, REGISTRY_JSON, WorldConfig
@@ -202,10 +202,5 @@ def generate_split(
         if stale.exists() and split in _registry(data_root)["splits"]:
             shutil.rmtree(stale)
     jobs = [(data_root, split, seed, i, config, sensors) for i in range(scenes)]
-    if workers <= 1:
-        for job in jobs:
-            yield _run(job)
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            yield from pool.map(_run, jobs)
+    yield from run_tasks(_run, jobs, max(workers, 1))  # spawned workers: nothing forks threads
     write_all_maps(data_root, registry)
