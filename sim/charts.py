@@ -13,6 +13,8 @@ from artemis.sim.pictures import DPI, PictureError
 
 SCATTER_PX = (640, 560)
 LATENCY_PX = (640, 420)
+#: Marker shapes, the next one once the colours run out, so that no two planners look alike.
+SCATTER_MARKERS = ("o", "s", "^", "D")
 #: Matplotlib's tab10, one colour per planner or series.
 SERIES_COLOURS = (
     "#1f77b4",
@@ -75,9 +77,9 @@ def pdms_cls_scatter(
     title: str | None = None,
     note: str | None = None,
 ) -> Path:
-    """Open-loop PDMS (x) against closed-loop score (y) with its interval, one labelled point per
-    planner, and the diagonal where the two agree; ``note`` (e.g. Spearman's rho) goes under
-    the title. A PNG of ``SCATTER_PX``."""
+    """Open-loop PDMS (x) against closed-loop score (y) with its interval, one point per planner
+    (named in the legend beside the plot, which never overlaps), and the diagonal where the two
+    agree; ``note`` (e.g. Spearman's rho) goes under the title. A PNG of ``SCATTER_PX``."""
     out = _png(out)
     if not points:
         raise PictureError("no planners to plot")
@@ -88,27 +90,22 @@ def pdms_cls_scatter(
         _check_interval(f"{name} PDMS", pdms, pdms, pdms)
         _check_interval(f"{name} {cls_label}", cls, low, high)
     fig = _figure(SCATTER_PX)
-    ax = fig.add_axes((0.11, 0.1, 0.85, 0.8 if note else 0.83))
+    ax = fig.add_axes((0.11, 0.1, 0.52, 0.8 if note else 0.83))
+    x_low = max(0.0, min(float(p[1]) for p in points) - 0.05)
     ax.plot([0, 1], [0, 1], ls="--", color="0.7", lw=1, zorder=0, label="PDMS = CLS")
     for i, (name, pdms, cls, low, high) in enumerate(points):
         colour = SERIES_COLOURS[i % len(SERIES_COLOURS)]
+        marker = SCATTER_MARKERS[(i // len(SERIES_COLOURS)) % len(SCATTER_MARKERS)]
         ax.errorbar(
-            pdms, cls, yerr=[[cls - low], [high - cls]], fmt="o", ms=6, color=colour,
-            ecolor=colour, elinewidth=1.2, capsize=3, zorder=3,
+            pdms, cls, yerr=[[cls - low], [high - cls]], fmt=marker, ms=6, color=colour,
+            ecolor=colour, elinewidth=1.2, capsize=3, zorder=3, label=name,
         )  # fmt: skip
-        ax.annotate(
-            name, (pdms, cls), xytext=(6, 4), textcoords="offset points", fontsize=8,
-            color=colour, zorder=4,
-        )  # fmt: skip
-    values = np.array([[p[1], p[3], p[4]] for p in points], dtype=float)
-    low = max(0.0, float(values.min()) - 0.08)
-    ax.set_xlim(low, 1.02)
-    ax.set_ylim(low, 1.02)
-    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlim(x_low, 1.01)
+    ax.set_ylim(0.0, 1.02)
     ax.grid(color="0.92", lw=0.8, zorder=0)
     ax.set_xlabel("open-loop PDMS")
     ax.set_ylabel(f"closed-loop {cls_label} (interval)")
-    ax.legend(loc="lower right", fontsize=8, frameon=False)
+    ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize=8, frameon=False)
     fig.suptitle(title or f"open loop against closed loop: PDMS and {cls_label}", fontsize=11)
     if note:
         fig.text(0.5, 0.915, note, ha="center", va="center", fontsize=8.5, color="0.3")

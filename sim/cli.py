@@ -131,8 +131,13 @@ def check_planner(spec: PlannerSpec, api_key: str | None, timeout_s: float) -> N
         except Exception as exc:
             raise PlannerSpecError(f"bundle:{spec.argument}: {exc}") from exc
     if spec.kind == "url":
-        from artemis_client import ArtemisClient
-
+        try:
+            from artemis_client import ArtemisClient
+        except ImportError as exc:
+            raise PlannerSpecError(
+                f"url:{spec.argument}: url planners drive through the SDK, which is not "
+                "installed (pip install ./clients/python, or make install)"
+            ) from exc
         try:
             with ArtemisClient(spec.argument, api_key=api_key, timeout_s=timeout_s) as client:
                 client.ready(wait=min(timeout_s, 10.0))

@@ -182,7 +182,8 @@ def run_rollout(
         raise ValueError(f"the world steps {world.dt} s, the tracker {sim.interval_length} s")
     before = world.run_to_frame(scenario.start_frame)
     steps = round(config.horizon_s / world.dt)
-    lookahead = round(4.0 / world.dt)
+    plan_poses = scoring.trajectory_poses  # a plan's 8 poses, PLAN_INTERVAL_S apart (4 s)
+    lookahead = round(plan_poses * PLAN_INTERVAL_S / world.dt)
     expert, logged = _expert_run(
         world.fork() if planner is not None else world, steps + lookahead + 1
     )
@@ -211,7 +212,8 @@ def run_rollout(
             0.0,
             state,
             to_local(
-                state[[X, Y, HEADING]], expert[stride : 8 * stride + 1 : stride][:, [X, Y, HEADING]]
+                state[[X, Y, HEADING]],
+                expert[stride : plan_poses * stride + 1 : stride][:, [X, Y, HEADING]],
             ),
             sim,
             vehicle,
@@ -238,7 +240,9 @@ def run_rollout(
                 if k % replan_every == 0:
                     scene = scenes.build(k, state_at, snapshot, needs_sensors)
                     tick = timing.add("render", tick)
-                    future = expert[k + stride : k + 8 * stride + 1 : stride][:, [X, Y, HEADING]]
+                    future = expert[k + stride : k + plan_poses * stride + 1 : stride][
+                        :, [X, Y, HEADING]
+                    ]
                     now = state.copy()
                     query = PlanQuery(
                         scene, now, future, lambda s=scene, x=now: _pdm_plan(s, x, scoring)

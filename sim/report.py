@@ -40,10 +40,8 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "failed": len(failed),
         }
         for key in ("layout", "manoeuvre"):
-            groups: dict[str, list[float]] = {}
-            for r in ok:
-                groups.setdefault(r[key], []).append(r["score"])
-            entry[f"by_{key}"] = {k: bootstrap_mean(v) for k, v in sorted(groups.items())}
+            entry[f"by_{key}"] = by_group(ok, key)
+        entry["per_scenario"] = per_scenario_summary([r["report"] for r in ok])
         metric_names = sorted({m for r in ok for m in r["metrics"]})
         entry["metrics"] = {
             m: float(np.mean([r["metrics"][m] for r in ok if r["metrics"].get(m) is not None]))
@@ -56,6 +54,38 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             for r in failed
         ]
     return out
+
+
+def by_group(rows: Sequence[dict[str, Any]], key: str) -> dict[str, dict[str, float]]:
+    """The score with its interval per value of ``key`` (``layout`` or ``manoeuvre``)."""
+    groups: dict[str, list[float]] = {}
+    for r in rows:
+        groups.setdefault(r[key], []).append(r["score"])
+    return {k: bootstrap_mean(v) for k, v in sorted(groups.items())}
+
+
+def per_scenario_summary(reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The rollouts' per-scenario reports summarised: mean route completion, the share with an
+    at-fault collision, off the drivable area and through a red light, mean time off it, the
+    median minimum TTC (over the scenarios that have one: none where nothing came near) and the
+    median of the maximum |jerk|."""
+    if not reports:
+        return {}
+
+    def column(key: str) -> np.ndarray:
+        return np.array([np.nan if r[key] is None else r[key] for r in reports], dtype=np.float64)
+
+    ttc = column("min_ttc_s")
+    ttc = ttc[np.isfinite(ttc)]
+    return {
+        "route_completion_mean": float(column("route_completion").mean()),
+        "at_fault_collision_share": float((column("at_fault_collisions") > 0).mean()),
+        "off_drivable_share": float((column("time_off_drivable_area_s") > 0).mean()),
+        "time_off_drivable_area_s_mean": float(column("time_off_drivable_area_s").mean()),
+        "red_light_run_share": float((column("red_light_runs") > 0).mean()),
+        "min_ttc_s_median": float(np.median(ttc)) if len(ttc) else None,
+        "max_abs_jerk_median": float(np.median(column("max_abs_jerk"))),
+    }
 
 
 def throughput(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:

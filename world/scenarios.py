@@ -159,12 +159,15 @@ def mix_counts(labels: Sequence[ScenarioLabel]) -> dict[str, dict[str, int]]:
 
 #: NAVSIM's history: the current frame and 3 before it (1.5 s at 2 Hz).
 HISTORY_FRAMES = 3
+#: navtest's scene filter: a scored scene keeps 10 logged frames ahead (5 s at 2 Hz), so a
+#: closed-loop start must too to have an open-loop score on the same frame.
+SCORED_FUTURE_FRAMES = 10
 
 
 @dataclass(frozen=True)
 class ClosedLoopScenario:
-    """A closed-loop start: frame ``start_frame`` of a labelled log, a valid navtest token (its
-    1.5 s of history and 4 s of future lie inside the log), so open and closed loop can be
+    """A closed-loop start: frame ``start_frame`` of a labelled log, a scored navtest token (its
+    1.5 s of history and 5 s of future lie inside the log), so open and closed loop can be
     compared on the same start."""
 
     log_name: str
@@ -192,7 +195,7 @@ def closed_loop_scenarios(
     locations: Mapping[str, str] | None = None,
 ) -> list[ClosedLoopScenario]:
     """Every start of every labelled log: frames ``HISTORY_FRAMES``, ``+stride``, ... that keep
-    :data:`FUTURE_FRAMES` logged frames ahead. ``frame_tokens`` is each log's frame tokens in
+    :data:`SCORED_FUTURE_FRAMES` logged frames ahead. ``frame_tokens`` is each log's frame tokens in
     order, ``locations`` its map location; events are those active over ``horizon_frames``
     (15 s at 2 Hz by default)."""
     if stride < 1:
@@ -200,7 +203,7 @@ def closed_loop_scenarios(
     out = []
     for log_name in sorted(labels):
         label, tokens = labels[log_name], frame_tokens.get(log_name, ())
-        for start in range(HISTORY_FRAMES, len(tokens) - FUTURE_FRAMES, stride):
+        for start in range(HISTORY_FRAMES, len(tokens) - SCORED_FUTURE_FRAMES, stride):
             events = label.events_between(start, start + horizon_frames)
             out.append(
                 ClosedLoopScenario(

@@ -220,3 +220,39 @@ def test_the_ego_mlp_drives_from_the_ego_status(root: Path, scenarios: list[Scen
     history = run_rollout(scenarios[0], planner, LoopConfig(replan_hz=2.0, horizon_s=2.0))
     assert len(history.plans) == 4
     assert all(np.isfinite(p.poses).all() and p.poses[-1, 0] > 1.0 for p in history.plans)
+
+
+def test_along_the_logged_path_a_bundle_plans_as_on_the_logs_own_scenes(
+    root: Path, scenarios: list[ScenarioRef]
+) -> None:
+    """The closed-loop scene (sensors rendered at the tracked pose, ego status from the tracker)
+    is the log's scene where the ego stays on the logged path: the demo bundle, asked at every
+    call while log replay drives, plans within 15 cm of what it plans open loop (5 cm seen) on the
+    log's token of the same frame (the tracker's few-cm error is the only difference)."""
+    from artemis.evaluate import bundle_planner
+    from artemis.world.navsim.scene import SceneLoader
+    from artemis.world.scoring.evaluate import NAVTEST_FILTER
+    from artemis.world.scoring.states import to_local
+
+    plan_scenes, _ = bundle_planner(
+        Path(__file__).resolve().parents[2] / "bundles" / "artemis-demo"
+    )
+    asked: list[np.ndarray] = []
+
+    class ReplayAsking(StopPlanner):
+        needs_sensors = True
+
+        def plan(self, query: PlanQuery) -> np.ndarray:
+            asked.append(np.asarray(plan_scenes([query.scene])[0]))
+            return to_local(query.state[[X, Y, HEADING]], query.expert_future)
+
+    scenario = scenarios[0]
+    run_rollout(scenario, ReplayAsking(), LoopConfig(replan_hz=2.0, horizon_s=1.5))
+    loader = SceneLoader(root, SPLIT, NAVTEST_FILTER)
+    path = next(p for p in list_logs(root, SPLIT) if p.stem == scenario.log_name)
+    frames = load_log(path)
+    assert len(asked) == 3
+    for call, closed in enumerate(asked):
+        token = str(frames[scenario.start_frame + call]["token"])
+        logged = plan_scenes([loader.get_scene(token)])[0]
+        assert np.abs(closed - logged)[:, :2].max() < (1e-4 if call == 0 else 0.15), call

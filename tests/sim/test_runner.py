@@ -120,6 +120,19 @@ def test_bad_planners_are_refused_before_anything_runs(root: Path, tmp_path: Pat
         parse_planner_spec("checkpoint:/no/such.pt")
 
 
+def test_a_url_planner_without_the_sdk_is_refused_clearly(
+    root: Path, tmp_path: Path, capsys, monkeypatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "artemis_client", None)  # as if not installed
+    out = tmp_path / "run"
+    spec = f"url:http://127.0.0.1:{free_port()}"
+    code = sim_main(
+        ["run", "--data", str(root), "--split", SPLIT, "--planner", spec, "--out", str(out)]
+    )
+    assert code == 2 and "SDK, which is not installed" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_cli_lists_draws_and_runs(root: Path, tmp_path: Path, capsys) -> None:
     assert sim_main(["scenarios", "--data", str(root), "--split", SPLIT, "--json"]) == 0
     listed = json.loads(capsys.readouterr().out)

@@ -9,15 +9,17 @@ from pathlib import Path
 import pytest
 
 from artemis.world.layouts import LAYOUTS
+from artemis.world.navsim.scene import SceneLoader
 from artemis.world.scenarios import (
-    FUTURE_FRAMES,
     HISTORY_FRAMES,
+    SCORED_FUTURE_FRAMES,
     ClosedLoopScenario,
     ScenarioLabel,
     closed_loop_scenarios,
     list_closed_loop,
     stratified_draw,
 )
+from artemis.world.scoring.evaluate import NAVTEST_FILTER
 from artemis.world.synthetic.config import WorldConfig
 from artemis.world.synthetic.generate import generate_split
 
@@ -32,7 +34,7 @@ def test_starts_keep_history_and_future_inside_the_log() -> None:
     found = closed_loop_scenarios(labels, tokens, stride=5, horizon_frames=6)
     assert [s.start_frame for s in found] == [3, 8, 13, 18]
     assert all(s.start_frame >= HISTORY_FRAMES for s in found)
-    assert all(s.start_frame + FUTURE_FRAMES < 30 for s in found)
+    assert all(s.start_frame + SCORED_FUTURE_FRAMES < 30 for s in found)
     assert found[0].token == "t3" and found[0].scenario_id == "log@003"
     assert [s.events for s in found] == [(), ("red_light",), ("red_light",), ()]
     with pytest.raises(ValueError, match="stride"):
@@ -47,6 +49,9 @@ def test_the_same_split_and_seed_give_the_same_catalogue(tmp_path: Path) -> None
     assert {s.log_name for s in first} == {
         p.stem for p in (tmp_path / "a/navsim_logs/cl").iterdir()
     }
+    # every start is a scored navtest scene, so open loop can score the same frame
+    scored = set(SceneLoader(tmp_path / "a", "cl", NAVTEST_FILTER).tokens)
+    assert {s.token for s in first} <= scored
 
 
 def _catalogue() -> list[ClosedLoopScenario]:

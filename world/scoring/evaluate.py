@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from artemis.core.parallel import run_tasks
 from artemis.world.navsim.scene import SceneFilter, SceneLoader
+from artemis.world.scenarios import HISTORY_FRAMES, SCORED_FUTURE_FRAMES
 from artemis.world.scoring.cache_store import ScenePool, get_or_build, prepare_root, write_index
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.pdm_score import (
@@ -34,7 +35,9 @@ from artemis.world.scoring.pdm_score import (
 )
 from artemis.world.scoring.planners import Planner
 
-NAVTEST_FILTER = SceneFilter(num_history_frames=4, num_future_frames=10, frame_interval=1)
+NAVTEST_FILTER = SceneFilter(
+    num_history_frames=HISTORY_FRAMES + 1, num_future_frames=SCORED_FUTURE_FRAMES, frame_interval=1
+)
 CSV_COLUMNS = ("token", "valid", *EPDMS_COLUMNS, "score", *PDMS_COLUMNS, "pdms")
 PDMS_TABLE = (
     ("NC", "pdms_no_at_fault_collisions"),
