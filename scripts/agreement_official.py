@@ -30,6 +30,7 @@ from pathlib import Path
 import navsim
 import numpy as np
 import pandas as pd
+from agreement_compare import EPDMS as COLUMNS  # stdlib only: importable in the devkit
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from navsim.common.dataclasses import Trajectory
@@ -42,18 +43,6 @@ from navsim.planning.script.run_pdm_score_one_stage import (
 )
 
 CONFIG_DIR = Path(navsim.__file__).parent / "planning" / "script" / "config" / "pdm_scoring"
-COLUMNS = (
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "traffic_light_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-    "two_frame_extended_comfort",
-    "score",
-)
 
 
 def _config(split: str, human_filter: bool):

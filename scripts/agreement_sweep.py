@@ -523,6 +523,7 @@ def summarize(
         hold(name, "filter_on", "navsim_agents", ours[name]["filter_on"][0], rows, pairs_v2, shown)
     return {
         "command": "scripts/agreement_sweep.py " + " ".join(sys.argv[1:]),
+        "seed": args.seed,
         "tolerance": args.tolerance,
         "planners": list(ours),
         "comparisons": comparisons,

@@ -29,6 +29,7 @@ from artemis.world.synthetic.config import TURNS
 compare = load_script("agreement_compare")
 planners = load_script("agreement_planners")
 sweep = load_script("agreement_sweep")
+merging = load_script("agreement_merge")
 
 ENV_VAR = "ARTEMIS_NAVSIM_PYTHON"
 SKIP_REASON = (
@@ -105,6 +106,58 @@ def test_adversarial_plans_are_in_range_float32_and_reach_their_edge_cases():
         planners.pick("abc", planners.FAMILIES["adv-speed"])[0]
         == planners.pick("abc", planners.FAMILIES["adv-speed"])[0]
     )
+
+
+def _chunk(seed: int, tokens: int, worst_ep: float | None, mismatches: list) -> dict:
+    per = {"tokens": tokens, "refused_ours": 0, "refused_official": 0, "refused_by_one_side": []}
+    return {
+        "command": f"scripts/agreement_sweep.py --out /tmp/x --seed {seed}",
+        "seed": seed,
+        "tolerance": 1e-6,
+        "planners": ["human"],
+        "comparisons": {"epdms_filter_on": {"ego_progress": worst_ep, "score": 0.0}},
+        "per_planner": {"human": {"filter_on": per}},
+        "variants": {},
+        "sub_metrics_below_1": {"human": {"ego_progress": tokens // 2}},
+        "mismatches": mismatches,
+        "generated": {
+            "logs": 2,
+            "tokens": tokens,
+            "mixes": {"cross-left-dense": {"logs": 2, "tokens": tokens}},
+        },
+        "refusals": {"non_finite": {"plans": {}}},
+        "seconds": 10,
+    }
+
+
+def test_chunks_merge_into_one_summary(tmp_path: Path):
+    """Chunks of the long sweep (distinct seeds) merge: max differences, summed counts, every
+    mismatch; chunks whose worlds could overlap, or that differ in planners, are refused."""
+    mismatch = {"token": "t", "metric": "ego_progress", "ours": 1.0, "official": 0.5}
+    a, b = _chunk(32000, 30, 1e-9, []), _chunk(33000, 20, 3e-9, [mismatch])
+    merged = merging.merge([a, b])
+    assert merged["comparisons"]["epdms_filter_on"] == {"ego_progress": 3e-9, "score": 0.0}
+    assert merged["generated"]["tokens"] == 50 and merged["generated"]["logs"] == 4
+    assert merged["generated"]["mixes"]["cross-left-dense"] == {"logs": 4, "tokens": 50}
+    assert merged["per_planner"]["human"]["filter_on"]["tokens"] == 50
+    assert merged["sub_metrics_below_1"]["human"]["ego_progress"] == 25
+    assert merged["mismatches"] == [mismatch] and merged["seconds"] == 20
+    assert [c["seed"] for c in merged["chunks"]] == [32000, 33000]
+    infinite = merging.merge([a, _chunk(34000, 5, None, [])])
+    assert infinite["comparisons"]["epdms_filter_on"]["ego_progress"] is None  # NaN on one side
+    with pytest.raises(merging.MergeError, match="overlap"):
+        merging.merge([a, _chunk(32500, 5, 0.0, [])])
+    with pytest.raises(merging.MergeError, match="records no seed"):
+        merging.merge([a, {k: v for k, v in b.items() if k != "seed"}])
+    with pytest.raises(merging.MergeError, match="planners"):
+        merging.merge([a, _chunk(35000, 5, 0.0, []) | {"planners": ["bundle"]}])
+    paths = []
+    for i, chunk in enumerate((a, b)):
+        paths.append(tmp_path / f"chunk{i}.json")
+        paths[-1].write_text(json.dumps(chunk))
+    assert merging.main([*map(str, paths), "--out", str(tmp_path / "all.json")]) == 0
+    assert json.loads((tmp_path / "all.json").read_text())["generated"]["tokens"] == 50
+    assert merging.main([str(paths[0]), str(paths[0]), "--out", str(tmp_path / "x.json")]) == 2
 
 
 @pytest.mark.slow
