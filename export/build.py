@@ -28,7 +28,8 @@ from artemis.core.manifest import (
     PrecisionSpec,
     Provenance,
 )
-from artemis.export.bundle import git_commit, write_manifest
+from artemis.core.provenance import git_commit
+from artemis.export.bundle import write_manifest
 from artemis.export.onnx_export import (
     ATTENTION_OPSET,
     DEFAULT_OPSET,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import datetime as dt
-import subprocess
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -26,10 +25,9 @@ from artemis.core.manifest import (
     TrajectorySampling,
     sha256_file,
 )
+from artemis.core.provenance import git_commit
 from artemis.export.onnx_export import bundle_layout, expert_names
 from artemis.model.config import ArtemisConfig
-
-REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def _tensor_spec(value: onnx.ValueInfoProto) -> TensorSpec:
@@ -51,24 +49,6 @@ def graph_spec(path: Path) -> GraphSpec:
         inputs=tuple(_tensor_spec(v) for v in model.graph.input),
         outputs=tuple(_tensor_spec(v) for v in model.graph.output),
     )
-
-
-def git_commit(root: Path = REPO_ROOT) -> str | None:
-    """The checked-out commit (with ``-dirty`` when the tree has changes), or None outside git."""
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return f"{commit}-dirty" if dirty else commit
 
 
 def expert_layout(config: ArtemisConfig, command_to_expert: Mapping[str, int]) -> ExpertLayout:

@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from artemis.core.provenance import git_commit
+
 ROOT = Path(__file__).resolve().parents[1]
 SPLIT, SEED = "cl-heldout", 301
 #: The ego-status MLP's own training split (logs only), so that it never sees the held-out one.
@@ -381,7 +383,7 @@ def report(args: argparse.Namespace) -> dict[str, Any]:
 
     out: dict[str, Any] = {
         "command": shlex.join(["scripts/closed_loop_study.py", *sys.argv[1:]]),
-        "code_commit": _commit(),
+        "code_commit": git_commit(ROOT) or "unknown",
         "split": SPLIT,
         "seed": SEED,
         "replan_hz": args.replan_hz,
@@ -503,13 +505,6 @@ def _learned_pairs(out: dict, scenario_scores: dict, token_pdms: dict) -> dict[s
         for label in ("cls_nr", "cls_r", "pdms")
     }
     return {"planners": learned, "pairs": pairs, "separated": separated}
-
-
-def _commit() -> str:
-    done = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT
-    )
-    return done.stdout.strip() if done.returncode == 0 else "unknown"
 
 
 def _interval(entry: dict[str, Any]) -> tuple[float, float, float]:

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from artemis.core.provenance import git_commit
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 FRONT = "CAM_F0,CAM_L0,CAM_R0"
@@ -177,17 +179,10 @@ def _relative(command: list[str]) -> list[str]:
     return out
 
 
-def _commit() -> str:
-    done = subprocess.run(
-        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT, check=False
-    )
-    return done.stdout.strip() or "unknown"
-
-
 def prepare() -> None:
     WORK.mkdir(parents=True, exist_ok=True)
     if not (WORK / "data_commit.txt").is_file():
-        (WORK / "data_commit.txt").write_text(_commit() + "\n")
+        (WORK / "data_commit.txt").write_text(git_commit(ROOT) or "unknown" + "\n")
     for split in SPLITS:
         ensure_split(split)
 
@@ -334,7 +329,7 @@ def run_row(row: Row) -> Path:
         },
         "train_split": row.train_split if row.trained else None,
         "data_commit": (WORK / "data_commit.txt").read_text().strip(),
-        "code_commit": _commit(),
+        "code_commit": git_commit(ROOT) or "unknown",
         "commands": [shlex.join(c) for c in commands],
         "means": summary["means"],
         "tokens": summary["valid"],
