@@ -18,8 +18,9 @@ the baseline planners, the shipped bundle and adversarial plans.
    the bundle (``artemis eval``'s results.json), and the adversarial families of
    ``agreement_planners.py``.
 4. Scores: ours through the scoring API (``score_trajectory``, ``finalize_rows``), the devkit's
-   through ``agreement_official.py`` in its python (its ``pdm_score`` and EC aggregation), each
-   with the human filter on and off. navsim's own human and constant-velocity agents also run
+   through ``agreement_official.py`` in its python (its ``pdm_score`` and EC aggregation; the
+   planners dealt over ``--official-workers`` one-thread processes), each with the human filter
+   on and off. navsim's own human and constant-velocity agents also run
    through ``run_pdm_score_one_stage.py`` itself, against our planners of the same name.
 5. Refusals: NaN and infinite poses, per token in both scorers, and whole files in
    ``artemis eval --trajectories`` and in the devkit's one-stage script.
@@ -279,6 +280,41 @@ def plan_all(
     return out, variants
 
 
+def shard_job(job: dict, shards: int) -> list[dict]:
+    """``job`` split by planner into at most ``shards`` jobs, planners dealt in turn. A planner's
+    rows (and its EC, which pairs its own adjacent frames) depend on nothing else in the job, so
+    the shards' outputs together are the one job's."""
+    if shards < 1:
+        raise ValueError(f"shards must be >= 1, got {shards}")
+    names = list(job["planners"])
+    dealt = [names[i::shards] for i in range(min(shards, len(names)))]
+    return [{**job, "planners": {n: job["planners"][n] for n in part}} for part in dealt]
+
+
+def start_official(
+    devkit: Devkit, work: Path, job: dict, shards: int
+) -> list[tuple[str, subprocess.Popen]]:
+    """The devkit's scoring of every planner, in ``shards`` one-thread processes at once (the
+    devkit scores serially: one process keeps one core busy)."""
+    driver = str(Path(__file__).resolve().parent / "agreement_official.py")
+    started = []
+    for i, part in enumerate(shard_job(job, shards)):
+        name, path = f"official-{i}", work / f"job-{i}.json"
+        path.write_text(json.dumps(part))
+        started.append((name, devkit.start(name, [driver, str(path), str(work / f"{name}.json")])))
+    return started
+
+
+def wait_official(devkit: Devkit, work: Path, started: list[tuple[str, subprocess.Popen]]) -> dict:
+    """The shards' outputs as one ``{planner: ...}`` (also written to ``official.json``)."""
+    theirs: dict = {}
+    for name, proc in started:
+        _wait(proc, devkit, name)
+        theirs.update(json.loads((work / f"{name}.json").read_text()))
+    (work / "official.json").write_text(json.dumps(theirs))
+    return theirs
+
+
 def score_ours(
     table: dict[str, list], caches: dict, config: ScoringConfig
 ) -> tuple[dict[str, dict], dict[str, str]]:
@@ -376,6 +412,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--no-refusals", action="store_true", help="skip the invalid-pose checks")
     p.add_argument("--tolerance", type=float, default=1e-6)
     p.add_argument("--workers", type=int, default=2, help="generation workers")
+    p.add_argument(
+        "--official-workers", type=int, default=2, help="devkit scoring processes at once"
+    )
     p.add_argument("--summary", type=Path, default=None, help="summary JSON (default OUT/)")
     p.add_argument("--official-python", type=Path, default=os.environ.get(ENV_VAR))
     args = p.parse_args(argv)
@@ -385,6 +424,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         p.error(f"unknown planners {unknown}; known: {list(PLANNERS)}")
     if args.no_sensors and "bundle" in args.planners:
         p.error("the bundle planner needs sensors: drop --no-sensors or the bundle")
+    if args.official_workers < 1 or args.workers < 1:
+        p.error("--workers and --official-workers must be >= 1")
     if args.official_python is None:
         p.error(f"name the devkit's python with --official-python or {ENV_VAR}")
     args.cache_dir = args.out / "metric-cache"
@@ -423,15 +464,7 @@ def main(argv: list[str] | None = None) -> int:
     (work / "job.json").write_text(json.dumps(job))
     _wait(caching, devkit, "metric_caching")
     print(f"[{_clock()}] official metric caches done", flush=True)
-    official_out = work / "official.json"
-    official = devkit.start(
-        "official",
-        [
-            str(Path(__file__).resolve().parent / "agreement_official.py"),
-            str(work / "job.json"),
-            str(official_out),
-        ],
-    )
+    official = start_official(devkit, work, job, args.official_workers)
     filters = {
         "filter_on": config,
         "filter_off": dataclasses.replace(
@@ -442,8 +475,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, table in plans.items():
         ours[name] = {key: score_ours(table, caches, cfg) for key, cfg in filters.items()}
         print(f"[{_clock()}] ours scored {name}", flush=True)
-    _wait(official, devkit, "official")
-    theirs = json.loads(official_out.read_text())
+    theirs = wait_official(devkit, work, official)
     print(f"[{_clock()}] official scored every planner", flush=True)
 
     label = {t: logs_mix[log] for t, log in logs.items()}

@@ -108,6 +108,23 @@ def test_adversarial_plans_are_in_range_float32_and_reach_their_edge_cases():
     )
 
 
+def test_the_devkit_job_is_dealt_by_planner():
+    """The shards hold every planner once, in turn, and the rest of the job unchanged."""
+    job = {"split": "s", "filters": [True, False], "tokens": ["a", "b"]}
+    job["planners"] = {f"p{i}": f"p{i}.json" for i in range(5)}
+    shards = sweep.shard_job(job, 2)
+    assert [list(s["planners"]) for s in shards] == [["p0", "p2", "p4"], ["p1", "p3"]]
+    assert all(
+        {k: v for k, v in s.items() if k != "planners"}
+        == {k: v for k, v in job.items() if k != "planners"}
+        for s in shards
+    )
+    assert [list(s["planners"]) for s in sweep.shard_job(job, 9)] == [[f"p{i}"] for i in range(5)]
+    assert sweep.shard_job(job, 1) == [job]
+    with pytest.raises(ValueError, match="shards"):
+        sweep.shard_job(job, 0)
+
+
 def _chunk(seed: int, tokens: int, worst_ep: float | None, mismatches: list) -> dict:
     per = {"tokens": tokens, "refused_ours": 0, "refused_official": 0, "refused_by_one_side": []}
     return {
