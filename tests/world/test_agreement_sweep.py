@@ -211,7 +211,7 @@ def test_slice_agrees_with_the_official_devkit(tmp_path: Path):
 # A mismatch the medium sweep found (docs/scoring-agreement.md): the rear-end plan at a dense
 # crossing, TTC 1 in ours (one ulp of ego heading) where the devkit scores 0 at any BLAS thread
 # count; the devkit's row, pinned.
-SWEEP_TOKEN = ("cross", "straight", "dense", 32002, "b632a95083150c6d")
+SWEEP_TOKEN = ("cross", "straight", "dense", 32002, "b632a95083150c6d", "cross-straight-dense")
 SWEEP_OFFICIAL = {
     "no_at_fault_collisions": 0.0,
     "drivable_area_compliance": 1.0,
@@ -224,21 +224,56 @@ SWEEP_OFFICIAL = {
 }
 
 
-def test_a_sweep_mismatch_token_scores_as_the_devkit(tmp_path: Path):
+# A mismatch of the 3,000-token sweep's third chunk: 40 m/s straight through a sparse crossing,
+# DAC and DDC 0 in ours where the devkit scores 1. The plan runs 110 m ahead, out of the drivable
+# map's 100 m box: ours was boxed around the rear axle, the devkit's around the ego's centre
+# (1.46 m ahead), which takes in six more polygons. The devkit's row, pinned.
+FAST_TOKEN = ("cross", "straight", "sparse", 42005, "27ef1563d5eee6f1", "cross-straight-sparse+")
+FAST_OFFICIAL = {
+    "no_at_fault_collisions": 0.0,
+    "drivable_area_compliance": 1.0,
+    "driving_direction_compliance": 1.0,
+    "traffic_light_compliance": 1.0,
+    "ego_progress": 1.0,
+    "time_to_collision_within_bound": 0.0,
+    "lane_keeping": 1.0,
+    "history_comfort": 0.0,
+}
+
+
+def _sweep_token(tmp_path: Path, pinned: tuple, family: str):
+    """The metric cache of a pinned sweep token (its mix's split regenerated under the sweep's
+    name for it, which sets the map's band) and its family's plan."""
     from artemis.world.navsim.scene import SceneLoader
     from artemis.world.scoring.evaluate import NAVTEST_FILTER
     from artemis.world.scoring.metric_cache import build_metric_cache
-    from artemis.world.scoring.pdm_score import score_trajectory
     from artemis.world.synthetic.generate import generate_split
 
-    layout, turn, density, seed, token = SWEEP_TOKEN
+    layout, turn, density, seed, token, split = pinned
     mix = sweep.Mix(layout, turn, density)
-    list(generate_split(tmp_path, mix.name, 1, seed, sweep.world_config(mix), sensors=False))
-    loader = SceneLoader(tmp_path, mix.name, NAVTEST_FILTER)
+    list(generate_split(tmp_path, split, 1, seed, sweep.world_config(mix), sensors=False))
+    loader = SceneLoader(tmp_path, split, NAVTEST_FILTER)
     assert token in loader.tokens, "the generator changed: re-pin from a sweep run"
     config = sweep.ScoringConfig()
     cache = build_metric_cache(loader.get_scene(token), config)
-    variant, poses = planners.adversarial_plan(planners.FAMILIES["adv-collide"], cache, config)
+    variant, poses = planners.adversarial_plan(planners.FAMILIES[family], cache, config)
+    return cache, variant, poses, config
+
+
+def test_the_drivable_map_is_boxed_around_the_ego_centre(tmp_path: Path):
+    from artemis.world.scoring.pdm_score import score_trajectory
+
+    cache, variant, poses, config = _sweep_token(tmp_path, FAST_TOKEN, "adv-speed")
+    assert variant == "fast-40mps"
+    assert len(cache.context.drivable_map.tokens) == 43  # the devkit's map holds 43 polygons
+    row = score_trajectory(cache, poses, config)
+    assert {k: row[k] for k in FAST_OFFICIAL} == FAST_OFFICIAL
+
+
+def test_a_sweep_mismatch_token_scores_as_the_devkit(tmp_path: Path):
+    from artemis.world.scoring.pdm_score import score_trajectory
+
+    cache, variant, poses, config = _sweep_token(tmp_path, SWEEP_TOKEN, "adv-collide")
     assert variant == "rear-end"
     row = score_trajectory(cache, poses, config)
     assert {k: row[k] for k in SWEEP_OFFICIAL} == SWEEP_OFFICIAL

@@ -34,7 +34,8 @@ CONFIG_FILE = "config.json"
 # Bumped whenever a MetricCache gains or changes content; part of config.json, so a root
 # built by an older scorer is refused. 2: the 5 s PDMS v1.1 observation (``pdms_observation``).
 # 3: the ego status read as float32, as navsim does (initial state, history, PDM-Closed's plan).
-CACHE_FORMAT_VERSION = 3
+# 4: the drivable map boxed around the ego's centre, as the devkit's (was its rear axle).
+CACHE_FORMAT_VERSION = 4
 LOADER_CACHE_LOGS = 4  # per-process log loaders kept (tasks arrive sorted by log)
 
 

@@ -22,7 +22,14 @@ from artemis.world.scoring.observation import Path
 from artemis.world.scoring.pdm_closed import pdm_closed_trajectory
 from artemis.world.scoring.scene_view import ego_state, frame_time_s
 from artemis.world.scoring.simulation import simulate
-from artemis.world.scoring.states import HEADING, STATE_SIZE, X, Y, principal_value
+from artemis.world.scoring.states import (
+    HEADING,
+    STATE_SIZE,
+    X,
+    Y,
+    center_states,
+    principal_value,
+)
 from artemis.world.scoring.traffic import forecast_observation, replay_observation
 from artemis.world.scoring.trajectory import reference_states
 
@@ -77,7 +84,10 @@ def pdm_closed_plan(
     view = map_view(scene.map_api)
     block_ids = [str(b) for b in scene.route_roadblock_ids]
     route = view.route_lanes(block_ids)
-    dmap = DrivableMap.around(view, initial[[X, Y]], config.pdm_closed.map_radius)
+    # the devkit's PDMDrivableMap.from_simulation boxes the map around the ego's centre, not
+    # its rear axle: far-reaching plans meet the polygons at the box's edge
+    centre = center_states(initial, config.vehicle)[[X, Y]]
+    dmap = DrivableMap.around(view, centre, config.pdm_closed.map_radius)
     start = starting_lane(initial, route, dmap, config)
     lanes = centerline_lanes(start, route, block_ids, config.pdm_closed.search_depth)
     centerline = Path(np.concatenate([lane.baseline for lane in lanes], axis=0))
