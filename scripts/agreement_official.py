@@ -17,7 +17,8 @@ then abort the whole run: ``compute_final_scores`` cannot stack an invalid row's
 planner without a pair of adjacent frames gets no EC (the script would abort on it too).
 
 ``OUT.json``: ``{planner: {"filter_on" | "filter_off": {"rows": {token: {column: value}},
-"errors": {token: "Type: message"}}}}``.
+"errors": {token: "Type: message"}}}}``; with ``"states": true`` in the job, also ``"states":
+{token: [proposal][time][state]}``, the simulated proposals the devkit's scorer scored.
 """
 
 from __future__ import annotations
@@ -58,13 +59,23 @@ def _config(split: str, human_filter: bool):
         return compose("default_run_pdm_score", overrides=overrides)
 
 
-def _score_planner(cfg, loader, tokens, table) -> dict:
+def _score_planner(cfg, loader, tokens, table, keep_states: bool = False) -> dict:
     simulator = instantiate(cfg.simulator)
     scorer = instantiate(cfg.scorer)
     policy = instantiate(cfg.traffic_agents_policy.non_reactive, simulator.proposal_sampling)
     sampling = Trajectory(np.zeros((8, 3))).trajectory_sampling
-    frames, errors = [], {}
+    frames, errors, states = [], {}, {}
+    scored: list = []
+    score_proposals = scorer.score_proposals
+
+    def keeping(proposals, *args, **kwargs):
+        scored.append(np.array(proposals))
+        return score_proposals(proposals, *args, **kwargs)
+
+    if keep_states:
+        scorer.score_proposals = keeping
     for token in tokens:
+        scored.clear()
         if token not in table:
             continue
         try:
@@ -88,6 +99,8 @@ def _score_planner(cfg, loader, tokens, table) -> dict:
         row["ego_simulated_states"] = [ego_states]
         row["token"] = token
         frames.append(row)
+        if keep_states:  # the first proposals scored (PDM-Closed's, then the plan's; the human
+            states[token] = scored[0].tolist()  # filter's human comes after them)
     rows = {}
     if frames:
         df = pd.concat(frames)
@@ -100,7 +113,7 @@ def _score_planner(cfg, loader, tokens, table) -> dict:
         df = compute_final_scores(df)
         for record in df.to_dict("records"):
             rows[record["token"]] = {c: _number(record[c]) for c in COLUMNS}
-    return {"rows": rows, "errors": errors}
+    return {"rows": rows, "errors": errors, **({"states": states} if keep_states else {})}
 
 
 def _number(value) -> float | None:
@@ -118,7 +131,7 @@ def main(job_path: str, out_path: str) -> None:
         tokens = sorted(set(loader.tokens) & set(job["tokens"] or loader.tokens))
         key = "filter_on" if human_filter else "filter_off"
         for name, table in tables.items():
-            out[name][key] = _score_planner(cfg, loader, tokens, table)
+            out[name][key] = _score_planner(cfg, loader, tokens, table, job.get("states", False))
             print(f"official: {name} {key}: {len(out[name][key]['rows'])} rows", flush=True)
     Path(out_path).write_text(json.dumps(out))
 

@@ -27,9 +27,10 @@ the baseline planners, the shipped bundle and adversarial plans.
 
 The summary holds, per comparison (EPDMS v2 with the human filter on / off, PDMS v1.1's NC and
 DAC, navsim's agents), the max absolute difference per sub-metric and every mismatching
-(token, planner, metric) beyond ``--tolerance``. Mismatches are scored again by the devkit with
-BLAS on 2 threads instead of 1: where that moves the devkit's own value to ours, the devkit does
-not determine it (``undetermined``, with ``comparisons_determined`` leaving those out).
+(token, planner, metric) beyond ``--tolerance``. Mismatches are looked at twice more: scored again
+by the devkit with BLAS on 2 threads instead of 1, and by ours on the devkit's own simulated
+proposals. Where either gives the other side's value, the shared numerics do not determine it
+(``undetermined``, with its ``cause``; ``comparisons_determined`` leaves those out).
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ from artemis.world.scoring.cache_store import (
 )
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.evaluate import NAVTEST_FILTER
-from artemis.world.scoring.pdm_score import finalize_rows, score_trajectory
+from artemis.world.scoring.pdm_score import finalize_rows, score_states, score_trajectory
 from artemis.world.scoring.planners import BUILTIN, builtin_planner
 from artemis.world.synthetic.config import TURNS, WorldConfig
 from artemis.world.synthetic.generate import generate_split, split_key
@@ -482,7 +483,9 @@ def main(argv: list[str] | None = None) -> int:
     agents = {} if args.no_navsim_agents else navsim_agents(devkit, subset, ours)
     summary = summarize(args, ours, theirs, agents, label, variants)
     if summary["mismatches"]:
-        undetermined = recheck(devkit, work, summary["mismatches"], logs, args.tolerance)
+        undetermined = recheck(
+            devkit, work, summary["mismatches"], logs, args.tolerance, caches, filters
+        )
         if undetermined:
             skip = {(m["planner_key"], m["setting"], m["token"]) for m in undetermined}
             again = summarize(args, ours, theirs, agents, label, variants, skip)
@@ -612,13 +615,27 @@ def _same(a: Any, b: Any, tolerance: float) -> bool:
     return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= tolerance
 
 
+#: How far apart (any state component) the two simulations of a plan may be for a mismatch to be
+#: put down to the tracker's last bits; seen: about 1e-10.
+STATES_APART_M = 1e-6
+
+
 def recheck(
-    devkit: Devkit, work: Path, mismatches: list[dict], logs: dict[str, str], tolerance: float
+    devkit: Devkit,
+    work: Path,
+    mismatches: list[dict],
+    logs: dict[str, str],
+    tolerance: float,
+    caches: dict,
+    filters: dict[str, ScoringConfig],
 ) -> list[dict]:
-    """The mismatches the devkit does not determine: its logs scored again by the devkit with
-    BLAS on 2 threads instead of 1, where the devkit's own value moves to ours. (A track dead
-    ahead is ahead or ignored by the last bit of a dot product, and OpenBLAS's SVD in the
-    tracker's least-squares fit rounds differently with the thread count.)"""
+    """The mismatches that the two scorers' shared numerics do not determine, each with its
+    ``cause``: ``blas_threads`` where the devkit's own value moves to ours when its logs are
+    scored again with BLAS on 2 threads instead of 1 (a track dead ahead is ahead or ignored by
+    the last bit of a dot product, and OpenBLAS's SVD in the tracker's least-squares fit rounds
+    differently with the thread count); ``tracker_bits`` where our scorer, given the devkit's
+    own simulated proposals instead of ours (they differ by about 1e-10 m: numpy's ``pinv``
+    rounds differently between its builds), gives the devkit's value."""
     keys = {(m["planner_key"], m["setting"]) for m in mismatches if m["metric"] != "valid"}
     if not keys:
         return []
@@ -629,23 +646,47 @@ def recheck(
         "filters": sorted({s == "filter_on" for _, s in keys}),
         "tokens": [t for t, log in logs.items() if log in wanted],
     }
-    (work / "recheck-job.json").write_text(json.dumps(job))
-    out = work / "official-2-threads.json"
     driver = str(Path(__file__).resolve().parent / "agreement_official.py")
-    proc = devkit.start("official-2-threads", [driver, str(work / "recheck-job.json"), str(out)], 2)
-    _wait(proc, devkit, "official-2-threads")
-    other = json.loads(out.read_text())
+    runs = {"official-2-threads": (job, 2), "official-states": ({**job, "states": True}, 1)}
+    started = []
+    for name, (part, threads) in runs.items():
+        (work / f"{name}-job.json").write_text(json.dumps(part))
+        args = [driver, str(work / f"{name}-job.json"), str(work / f"{name}.json")]
+        started.append((name, devkit.start(name, args, threads)))
+    for name, proc in started:
+        _wait(proc, devkit, name)
+    other = json.loads((work / "official-2-threads.json").read_text())
+    simulated = json.loads((work / "official-states.json").read_text())
     found = []
     for m in mismatches:
         if m["metric"] == "valid":
             continue
-        row = other[m["planner_key"]][m["setting"]]["rows"].get(m["token"], {})
         column = PDMS_V1_PAIRS.get(m["metric"], m["metric"])
-        if column not in row:
+        row = other[m["planner_key"]][m["setting"]]["rows"].get(m["token"], {})
+        alt = row.get(column)
+        if column in row and not _same(alt, m["official"], tolerance):
+            if _same(alt, m["ours"], tolerance):
+                found.append({**m, "cause": "blas_threads", "official_2_threads": alt})
             continue
-        alt = row[column]
-        if not _same(alt, m["official"], tolerance) and _same(alt, m["ours"], tolerance):
-            found.append({**m, "official_2_threads": alt})
+        states = simulated[m["planner_key"]][m["setting"]].get("states", {}).get(m["token"])
+        if states is None:
+            continue
+        theirs, cache, config = np.asarray(states), caches[m["token"]], filters[m["setting"]]
+        plan = json.loads((work / "trajectories" / f"{m['planner_key']}.json").read_text())
+        ours = score_trajectory(cache, plan[m["token"]], config)["simulated_states"]
+        apart = float(np.abs(ours - theirs[1]).max())
+        if apart > STATES_APART_M:  # a real simulation difference, not rounding
+            continue
+        mine = score_states(cache, theirs, config)
+        if m["metric"] in mine and _same(mine[m["metric"]], m["official"], tolerance):
+            found.append(
+                {
+                    **m,
+                    "cause": "tracker_bits",
+                    "ours_on_devkit_states": mine[m["metric"]],
+                    "simulated_states_apart": apart,
+                }
+            )
     print(f"[{_clock()}] rechecked {len(mismatches)} mismatches: {len(found)} undetermined")
     return found
 
@@ -656,7 +697,11 @@ def report(summary: dict[str, Any]) -> str:
         shown = ", ".join(f"{k} {'inf' if v is None else f'{v:.1e}'}" for k, v in worst.items())
         lines.append(f"{comparison}: max |diff| {shown}")
     undetermined = summary.get("undetermined", [])
-    lines.append(f"undetermined by the devkit (BLAS threads): {len(undetermined)}")
+    causes = Counter(m.get("cause", "blas_threads") for m in undetermined)
+    lines.append(
+        f"undetermined (the devkit's BLAS threads, the tracker's last bits): {len(undetermined)}"
+        + (f" {dict(causes)}" if causes else "")
+    )
     lines.append(f"mismatches beyond {summary['tolerance']}: {len(summary['mismatches'])}")
     lines += [
         f"  {m['planner']} {m['comparison']} {m['token']} {m['metric']}: "

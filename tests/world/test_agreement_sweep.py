@@ -270,6 +270,30 @@ def test_the_drivable_map_is_boxed_around_the_ego_centre(tmp_path: Path):
     assert {k: row[k] for k in FAST_OFFICIAL} == FAST_OFFICIAL
 
 
+# A mismatch of the fourth chunk that no scoring change can remove: a plan whose first pose is
+# 9 km ahead at a dense merge, TTC 1 in ours and 0 in the devkit at either thread count. The two
+# simulations of it differ by about 1e-10 m (numpy's pinv in the tracker's fit, numpy 2.4 against
+# the devkit's 1.26), and a track at the edge of the TTC projection decides on that. Our scorer
+# on the devkit's own simulated proposals (pinned: the .npy) gives the devkit's 0.
+TRACKER_TOKEN = ("merge", None, "dense", 43008, "218fddad4c1dbf58", "merge-any-dense")
+DEVKIT_STATES = Path(__file__).parents[1] / "fixtures" / "agreement"
+
+
+def test_a_tracker_bits_token_scores_as_the_devkit_on_its_states(tmp_path: Path):
+    from artemis.world.scoring.pdm_score import score_states, score_trajectory
+
+    cache, variant, poses, config = _sweep_token(tmp_path, TRACKER_TOKEN, "adv-extreme")
+    row = score_trajectory(cache, poses, config)
+    assert row["time_to_collision_within_bound"] == 1.0, variant
+    theirs = np.load(DEVKIT_STATES / f"devkit-states-{TRACKER_TOKEN[4]}.npy")
+    apart = float(np.abs(row["simulated_states"] - theirs[1]).max())
+    assert 0.0 < apart < sweep.STATES_APART_M
+    on_theirs = score_states(cache, theirs, config)
+    flipped = {"time_to_collision_within_bound", "pdms_time_to_collision_within_bound"}
+    assert {k for k in row if k != "simulated_states" and on_theirs[k] != row[k]} == flipped
+    assert all(on_theirs[k] == 0.0 for k in flipped)
+
+
 def test_a_sweep_mismatch_token_scores_as_the_devkit(tmp_path: Path):
     from artemis.world.scoring.pdm_score import score_trajectory
 

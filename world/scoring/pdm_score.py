@@ -38,6 +38,12 @@ def score_trajectory(cache: MetricCache, local_poses: Any, config: ScoringConfig
     pdm_ref = pdm_reference_states(cache.pdm_poses, config, cache.start_time_s)
     agent_ref = reference_states(cache.initial_state, local_poses, config, cache.start_time_s)
     states = simulate(np.stack([pdm_ref, agent_ref]), cache.initial_state, sim_cfg, config.vehicle)
+    return score_states(cache, states, config)
+
+
+def score_states(cache: MetricCache, states: np.ndarray, config: ScoringConfig) -> dict[str, Any]:
+    """:func:`score_trajectory` from simulated proposals [2, T, 11] (PDM-Closed's, then the
+    plan's), e.g. another simulator's, to tell a scoring difference from a simulation one."""
     if cache.context.pdms_observation is None:
         raise ValueError(
             f"token {cache.token}: metric cache has no PDMS v1.1 observation (built by an older "
