@@ -61,6 +61,12 @@ def parser() -> argparse.ArgumentParser:
         help="probability per sample of zeroing the ego acceleration in the status (default 0)",
     )
     p.add_argument(
+        "--status-dropout",
+        type=float,
+        default=None,
+        help="probability per sample of zeroing the ego velocity and acceleration (default 0)",
+    )
+    p.add_argument(
         "--val-pdms",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -96,6 +102,7 @@ def train_config_from_args(args: argparse.Namespace) -> TrainConfig:
         "num_workers": args.workers,
         "seed": args.seed,
         "acceleration_dropout": args.acceleration_dropout,
+        "status_dropout": args.status_dropout,
         "init_from": args.init_from,
     }
     if args.no_progress:

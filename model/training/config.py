@@ -11,6 +11,8 @@ end-to-end stage. Where the paper is silent:
   Gaussian head spikes when σ is small early in the end-to-end stage.
 * **Ego-acceleration dropout** (``acceleration_dropout``, default off): the probability that a
   training sample's status loses its acceleration (``artemis.model.training.augment``).
+* **Ego-status dropout** (``status_dropout``, default off): the probability that a sample's
+  status loses its velocity and acceleration (PlanTF's state dropout).
 * **Batch size** is global (all ranks and micro-batches together) so a run's optimisation does
   not depend on the number of devices; ``grad_accum`` splits each rank's share further.
 """
@@ -53,6 +55,8 @@ class TrainConfig:
     progress: bool = True
     #: Probability per training sample of zeroing the ego acceleration in its status.
     acceleration_dropout: float = 0.0
+    #: Probability per training sample of zeroing the ego velocity and acceleration.
+    status_dropout: float = 0.0
     #: Fine-tuning: the checkpoint whose weights the run starts from (its stages start afresh).
     init_from: str | None = None
 
@@ -72,6 +76,7 @@ class TrainConfig:
             "val_max_batches": self.val_max_batches >= 0,
             "checkpoint_every": self.checkpoint_every >= 0,
             "acceleration_dropout": 0.0 <= self.acceleration_dropout <= 1.0,
+            "status_dropout": 0.0 <= self.status_dropout <= 1.0,
             "schedule": self.schedule in ("cosine", "constant"),
             "device": self.device in ("cpu", "cuda"),
         }

@@ -35,7 +35,11 @@ from artemis.model.checkpoint import (
 )
 from artemis.model.config import ArtemisConfig, same_architecture
 from artemis.model.data.dataset import Batch, make_loader, move_batch, split_batch
-from artemis.model.training.augment import drop_ego_acceleration, step_generator
+from artemis.model.training.augment import (
+    drop_ego_acceleration,
+    drop_ego_status,
+    step_generator,
+)
 from artemis.model.training.config import STAGES, TrainConfig
 from artemis.model.training.distributed import DistContext, gather_objects, mean_over_ranks
 from artemis.model.training.metrics import MetricsLog
@@ -306,12 +310,14 @@ class Trainer:
 
     def _augment(self, batch: Batch) -> Batch:
         """The training-only input augmentation of one batch (see ``augment``)."""
-        if self.train_config.acceleration_dropout == 0.0:
+        config = self.train_config
+        if config.acceleration_dropout == 0.0 and config.status_dropout == 0.0:
             return batch
-        generator = step_generator(self.train_config.seed, self.step, self.ctx.rank)
+        generator = step_generator(config.seed, self.step, self.ctx.rank)
         status = drop_ego_acceleration(
-            batch["features"]["status"], self.train_config.acceleration_dropout, generator
+            batch["features"]["status"], config.acceleration_dropout, generator
         )
+        status = drop_ego_status(status, config.status_dropout, generator)
         return {**batch, "features": {**batch["features"], "status": status}}
 
     def _should_stop(self) -> bool:

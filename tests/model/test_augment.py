@@ -1,4 +1,4 @@
-"""Ego-acceleration dropout: the function, its config check and its CLI flag (the trainer test is in
+"""Ego-acceleration and ego-status dropout: the functions, its config check and its CLI flag (the trainer test is in
 test_train.py)."""
 
 from __future__ import annotations
@@ -6,9 +6,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from artemis.core.config import STATUS_ACCELERATION, STATUS_DIM
+from artemis.core.config import STATUS_ACCELERATION, STATUS_DIM, STATUS_VELOCITY
 from artemis.model import train as train_cli
-from artemis.model.training.augment import drop_ego_acceleration, step_generator
+from artemis.model.training.augment import (
+    drop_ego_acceleration,
+    drop_ego_status,
+    step_generator,
+)
 from artemis.model.training.config import TrainConfig
 
 
@@ -54,3 +58,22 @@ def test_cli_flag_sets_the_train_config() -> None:
         ["--data", "D", "--split", "train", "--out", "R", "--acceleration-dropout", "0.5"]
     )
     assert train_cli.train_config_from_args(args).acceleration_dropout == 0.5
+
+
+def test_status_dropout_zeroes_velocity_and_acceleration_and_keeps_the_command() -> None:
+    status = status_batch(4000)
+    out = drop_ego_status(status, 0.75, step_generator(0, 0, 0))
+    dropped = (out[:, STATUS_VELOCITY] == 0).all(dim=1)
+    assert 0.72 < dropped.float().mean().item() < 0.78
+    assert (out[dropped, STATUS_ACCELERATION] == 0).all()
+    assert torch.equal(out[:, :4], status[:, :4])  # the driving command stays
+    assert torch.equal(out[~dropped], status[~dropped])
+    assert drop_ego_status(status, 0.0, step_generator(0, 0, 0)) is status
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        drop_ego_status(status, -0.5, step_generator(0, 0, 0))
+    with pytest.raises(ValueError, match="status_dropout"):
+        TrainConfig(status_dropout=2.0)
+    args = train_cli.parser().parse_args(
+        ["--data", "D", "--split", "train", "--out", "R", "--status-dropout", "0.75"]
+    )
+    assert train_cli.train_config_from_args(args).status_dropout == 0.75
