@@ -23,6 +23,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("artemis.evaluate:main", "PDMS / EPDMS evaluation of a planner"),
     "sim": ("artemis.sim.cli:main", "closed-loop simulation of a planner: CLS-R / CLS-NR"),
 }
+#: Reached as ``artemis train dagger``: not listed on its own.
+HIDDEN: dict[str, tuple[str, str]] = {
+    "dagger": ("artemis.dagger:main", "DAgger with a PDM-Closed teacher (artemis train dagger)"),
+}
 
 
 def _usage() -> str:
@@ -37,10 +41,12 @@ def main(argv: list[str] | None = None) -> int:
         print(_usage())
         return 0
     name, rest = argv[0], argv[1:]
-    if name not in COMMANDS:
+    if name == "train" and rest[:1] == ["dagger"]:
+        name, rest = "dagger", rest[1:]  # DAgger drives the simulator: an application of its own
+    elif name not in COMMANDS:
         print(f"artemis: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    module_name, func_name = COMMANDS[name][0].split(":")
+    module_name, func_name = {**COMMANDS, **HIDDEN}[name][0].split(":")
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:

@@ -6,6 +6,8 @@
       drive SPEC through them, with reactive and non-reactive traffic, and score CLS-R / CLS-NR
   artemis sim picture --run DIR --scenario ID --traffic T --out FILE.gif | FILE.png --filmstrip
       draw one rollout of a run: an animated bird's-eye view (GIF), or a filmstrip (PNG)
+  artemis sim recovery --data D --split TRAIN --out-split NAME [--samples-per-start K] ...
+      perturbed starts on a training split, labelled by PDM-Closed driving back, as a NAVSIM split
 
 Planner specs: expert, log-replay, constant-velocity, constant-turn-rate, pdm-closed,
 ego-mlp[:SPLIT], bundle:DIR, checkpoint:FILE, url:http://HOST:PORT. A rerun into the same
@@ -25,7 +27,7 @@ from typing import Any
 from artemis.core.parallel import ENGINES
 from artemis.sim.history import ScenarioRef
 from artemis.sim.latency import Latency
-from artemis.sim.loop import TRAFFIC, LoopConfig
+from artemis.sim.loop import EGO_STATUS, TRAFFIC, LoopConfig
 from artemis.sim.pictures import EVERY, PANELS, VIEW_M, draw_run_rollout
 from artemis.sim.planners import PlannerSpec, PlannerSpecError, parse_planner_spec
 from artemis.sim.report import summarise, summary_table
@@ -66,6 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--latency", default="0", help="milliseconds from a plan's request to its use, or measured"
     )
     run.add_argument("--horizon-s", type=float, default=15.0, help="simulated seconds")
+    run.add_argument(
+        "--ego-status",
+        choices=EGO_STATUS,
+        default="live",
+        help="the planner's ego status: live, zero, or frozen at the start (probes)",
+    )
     run.add_argument("--workers", type=int, default=1, help="rollouts at once")
     run.add_argument("--engine", choices=ENGINES, default="auto", help="how workers run")
     run.add_argument("--ray-address", default=None, help="join this Ray cluster")
@@ -73,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--timeout-s", type=float, default=30.0, help="url planners: per call")
     run.add_argument("--no-histories", action="store_true", help="keep the scores only")
     run.add_argument("--no-progress", action="store_true")
+    _recovery_args(sub)
     picture = sub.add_parser("picture", help="draw one rollout of a run (GIF or filmstrip PNG)")
     picture.add_argument("--run", type=Path, required=True, help="a run folder of artemis sim run")
     picture.add_argument("--scenario", required=True, help="scenario id (LOG@FRAME)")
@@ -92,6 +101,66 @@ def build_parser() -> argparse.ArgumentParser:
     )
     picture.add_argument("--view-m", type=float, default=VIEW_M, help="width of the view (m)")
     return p
+
+
+def _recovery_args(sub: Any) -> None:
+    rec = sub.add_parser(
+        "recovery", help="perturbed starts labelled by PDM-Closed, written as a NAVSIM split"
+    )
+    rec.add_argument("--data", type=Path, required=True, help="data root of generated splits")
+    rec.add_argument("--split", required=True, help="the training split to perturb (never test)")
+    rec.add_argument("--out-split", required=True, help="the recovery split written into --data")
+    rec.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
+    rec.add_argument("--samples-per-start", type=int, default=1, help="draws per start")
+    rec.add_argument("--stride", type=int, default=4, help="frames between starts of one log")
+    rec.add_argument("--future-frames", type=int, default=10, help="label length (0.5 s frames)")
+    rec.add_argument(
+        "--cameras", default="CAM_L0,CAM_F0,CAM_R0", help="cameras rendered (comma-separated)"
+    )
+    rec.add_argument("--lateral-m", type=float, nargs=2, default=(0.25, 2.0), metavar=("LO", "HI"))
+    rec.add_argument(
+        "--heading-deg", type=float, nargs=2, default=(5.0, 30.0), metavar=("LO", "HI")
+    )
+    rec.add_argument("--speed-fraction", type=float, default=0.3, help="speed within ± this")
+    rec.add_argument("--p-heading", type=float, default=0.5, help="share of turned starts")
+    rec.add_argument("--p-speed", type=float, default=0.5, help="share of re-speeded starts")
+    rec.add_argument(
+        "--teacher",
+        choices=("pdm-closed-rejoin", "pdm-closed"),
+        default="pdm-closed-rejoin",
+        help="who labels: PDM-Closed shaped into a smooth rejoin (default), or as it is",
+    )
+    rec.add_argument("--rejoin-s", type=float, default=3.0, help="the rejoin's fade time (s)")
+    rec.add_argument("--limit", type=int, default=None, help="at most this many samples")
+    rec.add_argument("--workers", type=int, default=1, help="samples at once")
+    rec.add_argument("--engine", choices=ENGINES, default="auto", help="how workers run")
+
+
+def _recovery(args: argparse.Namespace) -> int:
+    from artemis.sim.recovery import PerturbationConfig, RecoveryConfig, generate_recovery
+
+    config = RecoveryConfig(
+        data_root=str(Path(args.data).resolve()),
+        source_split=args.split,
+        out_split=args.out_split,
+        seed=args.seed,
+        samples_per_start=args.samples_per_start,
+        stride=args.stride,
+        future_frames=args.future_frames,
+        cameras=tuple(c for c in args.cameras.split(",") if c),
+        teacher=args.teacher,
+        rejoin_s=args.rejoin_s,
+        perturbation=PerturbationConfig(
+            lateral_m=tuple(args.lateral_m),
+            heading_deg=tuple(args.heading_deg),
+            speed_fraction=args.speed_fraction,
+            p_heading=args.p_heading,
+            p_speed=args.p_speed,
+        ),
+    )
+    summary = generate_recovery(config, args.workers, args.engine, args.limit)
+    print(json.dumps({k: v for k, v in summary.items() if k != "config"}, indent=1))
+    return 0
 
 
 def select_scenarios(args: argparse.Namespace) -> list[ClosedLoopScenario]:
@@ -170,7 +239,12 @@ def _list(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     spec = parse_planner_spec(args.planner)
     latency = Latency.parse(args.latency)
-    loop = LoopConfig(horizon_s=args.horizon_s, replan_hz=args.replan_hz, latency=latency)
+    loop = LoopConfig(
+        horizon_s=args.horizon_s,
+        replan_hz=args.replan_hz,
+        latency=latency,
+        ego_status=args.ego_status,
+    )
     traffic = list(TRAFFIC) if args.traffic == "both" else [args.traffic]
     if spec.kind == "expert" and args.traffic == "both":
         traffic = list(TRAFFIC)  # the same rollout twice: the log's agents are the live ones
@@ -220,6 +294,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "picture":
             return _picture(args)
+        if args.command == "recovery":
+            return _recovery(args)
         return _list(args) if args.command == "scenarios" else _run(args)
     except (PlannerSpecError, RunFolderError, ValueError) as exc:
         print(f"artemis sim: {exc}", file=sys.stderr)

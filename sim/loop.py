@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from artemis.sim.history import AgentFrame, PlanRecord, RolloutHistory, ScenarioRef
+from artemis.sim.lane_frame import LaneFrame, lane_record
 from artemis.sim.latency import Latency
 from artemis.sim.planners import ClosedLoopPlanner, PlanQuery
 from artemis.sim.tracking import PLAN_INTERVAL_S, ActivePlan, activate, track_step
@@ -41,6 +42,10 @@ from artemis.world.scoring.states import HEADING, X, Y, to_local
 from artemis.world.synthetic.live import LiveWorld, WorldSnapshot, lidar_rng
 
 TRAFFIC = ("non_reactive", "reactive")
+#: What the planner's ego status (velocity, acceleration) is: ``live`` as the log writer derives
+#: it from the ego's state now; ``zero``; ``frozen`` at the scenario's start. The last two are
+#: probes of how much a planner drives by its own status (a feedback loop) instead of its sensors.
+EGO_STATUS = ("live", "zero", "frozen")
 NAVSIM_HISTORY_FRAMES = 4  # the current frame and 3 before it, 0.5 s apart
 
 
@@ -54,10 +59,13 @@ class LoopConfig:
     latency: Latency = field(default_factory=Latency)
     route_end_margin_m: float = 2.0
     cameras: tuple[str, ...] = ("CAM_L0", "CAM_F0", "CAM_R0")
+    ego_status: str = "live"
 
     def __post_init__(self) -> None:
         if self.traffic not in TRAFFIC:
             raise ValueError(f"traffic {self.traffic!r}: one of {TRAFFIC}")
+        if self.ego_status not in EGO_STATUS:
+            raise ValueError(f"ego_status {self.ego_status!r}: one of {EGO_STATUS}")
         if not self.horizon_s > 0:
             raise ValueError(f"horizon_s must be > 0, got {self.horizon_s}")
         if self.replan_hz <= 0 or abs(10.0 / self.replan_hz - round(10.0 / self.replan_hz)) > 1e-9:
@@ -111,8 +119,12 @@ class _SceneBuilder:
     """The NAVSIM scene of one planner call: 4 frames at 2 Hz ending now, sensors rendered
     for the current one only (what the planners read)."""
 
-    def __init__(self, world: LiveWorld, scenario: ScenarioRef, blob_root: Path) -> None:
+    def __init__(
+        self, world: LiveWorld, scenario: ScenarioRef, blob_root: Path, ego_status: str = "live"
+    ) -> None:
         self.world, self.blob_root = world, blob_root
+        self.ego_status = ego_status
+        self._first_status: np.ndarray | None = None
         self.rng = lidar_rng(world.identity, scenario.start_frame)
         self.maps_root = Path(scenario.data_root) / "maps"
         self.scenario = scenario
@@ -141,12 +153,23 @@ class _SceneBuilder:
             blobs = self.blob_root if (current and render) else None
             frames.append(world.frame(keyframe, token, blobs, self.rng))
         current = frames[-1]
+        self._apply_status(current)
         if render:
             self._last = [
                 self.blob_root / c["data_path"] for c in current["cams"].values() if c["data_path"]
             ]
             self._last.append(self.blob_root / current["lidar_path"])
         return Scene(frames, NAVSIM_HISTORY_FRAMES, self.blob_root, self.maps_root)
+
+    def _apply_status(self, frame: dict[str, Any]) -> None:
+        """The current frame's ego status as ``ego_status`` asks (see :data:`EGO_STATUS`)."""
+        status = np.asarray(frame["ego_dynamic_state"], dtype=np.float64)
+        if self._first_status is None:
+            self._first_status = status.copy()
+        if self.ego_status == "zero":
+            frame["ego_dynamic_state"] = [0.0] * len(status)
+        elif self.ego_status == "frozen":
+            frame["ego_dynamic_state"] = [float(v) for v in self._first_status]
 
 
 def _pdm_plan(scene: Scene, state: np.ndarray, scoring: ScoringConfig) -> np.ndarray:
@@ -164,8 +187,15 @@ def run_rollout(
     config: LoopConfig,
     planner_name: str = "expert",
     scoring: ScoringConfig | None = None,
+    start_state: np.ndarray | None = None,
 ) -> RolloutHistory:
-    """Drive ``planner`` (``None``: the expert) through ``scenario``; see the module doc."""
+    """Drive ``planner`` (``None``: the expert) through ``scenario``; see the module doc.
+
+    ``start_state`` [11] puts the ego elsewhere than the log had it at the start (a perturbed
+    start, :mod:`artemis.sim.recovery`); the planner is then in force from the first tick, not
+    the log's own future."""
+    if start_state is not None and planner is None:
+        raise ValueError("a perturbed start needs a planner: the expert drives the log's ego")
     scoring = scoring or ScoringConfig()
     sim, vehicle = scoring.simulation, scoring.vehicle
     timing = _Timing()
@@ -193,6 +223,7 @@ def run_rollout(
     lights: list[list[tuple[str, bool]]] = []
     plans: list[PlanRecord] = []
     call_wall_s: list[float] = []  # every planner call's wall time, whatever the latency model
+    calls: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, ego state, poses) per call
     end = steps + 1
     if planner is None:
         for k in range(end):
@@ -203,7 +234,7 @@ def run_rollout(
                 break
     else:
         reactive = config.traffic == "reactive"
-        state = expert[0].copy()
+        state = expert[0].copy() if start_state is None else np.asarray(start_state, float).copy()
         if reactive:
             world.take_control(state)
         replan_every = round(1.0 / (config.replan_hz * world.dt))
@@ -226,7 +257,7 @@ def run_rollout(
             return history_states[k] if -k <= len(history_states) else history_states[0]
 
         with tempfile.TemporaryDirectory(prefix="artemis-sim-") as tmp:
-            scenes = _SceneBuilder(world, scenario, Path(tmp))
+            scenes = _SceneBuilder(world, scenario, Path(tmp), config.ego_status)
             for k in range(end):
                 t = k * world.dt
                 tick = time.perf_counter()
@@ -253,6 +284,7 @@ def run_rollout(
                     latency = config.latency.seconds(wall)
                     plan = activate(t, state, poses, sim, vehicle)
                     plans.append(PlanRecord(t, t + latency, latency, poses))
+                    calls.append((t, now, poses))
                     call_wall_s.append(wall)
                     pending.append((t + latency, plan))
                 while pending and pending[0][0] <= t + 1e-9:
@@ -265,11 +297,13 @@ def run_rollout(
                 state = next_state
             shutil.rmtree(tmp, ignore_errors=True)
     count = len(ego)
+    times = np.arange(count) * world.dt
+    lanes = lane_record(LaneFrame(world.route_path), np.array(ego), times, calls)
     return RolloutHistory(
         scenario=scenario,
         traffic=config.traffic,
         planner=planner_name,
-        times=np.arange(count) * world.dt,
+        times=times,
         ego=np.array(ego),
         expert=expert[:count],
         agents=agents,
@@ -284,6 +318,7 @@ def run_rollout(
             "route_length_m": world.route_length,
             "route_done": world_route_done(world, ego[-1], config),
             "planner_call_wall_s": call_wall_s,
+            "lane_frame": lanes,
         },
     )
 

@@ -90,7 +90,12 @@ class ScenarioReport:
     ``route_completion``: ego / expert progress along the expert's route, clipped to [0, 1]
     (1 where the expert does not progress); ``time_off_drivable_area_s``: time with a corner of
     the ego outside nuPlan's drivable area; ``min_ttc_s``: the smallest TTC (inf: none within the
-    3 s horizon); ``max_abs_jerk``: the largest |ego_jerk| [m/s³].
+    3 s horizon); ``max_abs_jerk``: the largest |ego_jerk| [m/s³]; ``first_off_drivable_s``:
+    when a corner first left the drivable area (None: never), and ``off_side`` on which side of
+    its lane the ego then was (``left`` / ``right`` by its lane-frame offset; None: never off,
+    or a history without the lane frame); ``last_off_drivable_s``: the last tick with a corner
+    outside; ``off_drivable_departures``: how often the ego went from inside to outside (a start
+    already outside is not a departure).
     """
 
     route_completion: float
@@ -99,6 +104,10 @@ class ScenarioReport:
     red_light_runs: int
     min_ttc_s: float
     max_abs_jerk: float
+    first_off_drivable_s: float | None = None
+    off_side: str | None = None
+    last_off_drivable_s: float | None = None
+    off_drivable_departures: int = 0
 
 
 @dataclass(frozen=True)
@@ -289,6 +298,20 @@ def _red_light_runs(history: RolloutHistory, route: Route) -> int:
     return runs
 
 
+def _first_departure(
+    history: RolloutHistory, off_steps: np.ndarray
+) -> tuple[float | None, str | None]:
+    """When the ego first left the drivable area, and on which side of its lane it was."""
+    if not off_steps.any():
+        return None, None
+    first = int(np.argmax(off_steps))
+    offsets = history.meta.get("lane_frame", {}).get("tick_offset_m")
+    side = None
+    if offsets is not None and first < len(offsets):
+        side = "left" if offsets[first] > 0 else "right"
+    return float(history.times[first] - history.times[0]), side
+
+
 def score_rollout(
     history: RolloutHistory,
     nuplan_map: NuPlanMap | None = None,
@@ -356,6 +379,7 @@ def score_rollout(
     completion = (
         1.0 if expert_progress <= 0 else float(np.clip(ego_progress / expert_progress, 0, 1))
     )
+    first_off, side = _first_departure(history, off_steps)
     report = ScenarioReport(
         route_completion=completion,
         at_fault_collisions=len(collisions.at_fault),
@@ -363,6 +387,14 @@ def score_rollout(
         red_light_runs=_red_light_runs(history, center_route),
         min_ttc_s=float(np.min(ttc)),
         max_abs_jerk=float(np.max(np.abs(signals["ego_jerk"]))),
+        first_off_drivable_s=first_off,
+        off_side=side,
+        last_off_drivable_s=(
+            float(history.times[np.flatnonzero(off_steps)[-1]] - history.times[0])
+            if off_steps.any()
+            else None
+        ),
+        off_drivable_departures=int(np.sum(off_steps[1:] & ~off_steps[:-1])),
     )
     return ClosedLoopScore(
         history.scenario.scenario_id,

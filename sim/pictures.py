@@ -40,6 +40,7 @@ import shapely.ops
 
 from artemis.sim.history import PlanRecord, RolloutHistory
 from artemis.sim.infractions import KINDS, Infractions, find_infractions
+from artemis.sim.lane_chart import STRIP_PX, draw_lane_strip, has_lane_frame
 from artemis.sim.metrics import rollout_map, score_rollout
 from artemis.sim.metrics_config import CLSConfig
 from artemis.sim.metrics_map import DRIVABLE_AREA_LAYERS
@@ -483,7 +484,12 @@ def write_animation(
     fig = _figure(frame_px, body_px)
     try:
         status_h = 14 / body_px
-        ax = fig.add_axes((0.01, status_h, 0.98, 1 - status_h - 1 / body_px))
+        strip_h = STRIP_PX / body_px if has_lane_frame(history) else 0.0
+        cursor = None
+        if strip_h:
+            strip = fig.add_axes((0.09, status_h + 14 / body_px, 0.89, strip_h - 16 / body_px))
+            cursor = draw_lane_strip(strip, history, [0.0])[0]
+        ax = fig.add_axes((0.01, status_h + strip_h, 0.98, 1 - status_h - strip_h - 1 / body_px))
         drawn = _Frame(ax, scene)
         _scale_bar(ax)
         clock = ax.text(
@@ -494,7 +500,10 @@ def write_animation(
         frames = []
         for tick in ticks:
             drawn.update(tick)
-            clock.set_text(f"t = {history.times[tick] - history.times[0]:4.1f} s")
+            now = float(history.times[tick] - history.times[0])
+            if cursor is not None:
+                cursor.set_xdata([now, now])
+            clock.set_text(f"t = {now:4.1f} s")
             status.set_text(scene.status(tick))
             rgb = np.vstack([header, _pixels(fig), footer])
             frames.append(
@@ -540,12 +549,14 @@ def write_filmstrip(
     out = _check_suffix(Path(out), ".png", "a filmstrip")
     scene = scene or RolloutScene(history)
     ticks = filmstrip_ticks(scene, panels, times)
-    width, height = filmstrip_size(len(ticks), panel_px)
+    strip = has_lane_frame(history)
+    width, height = filmstrip_size(len(ticks), panel_px, strip)
     fig = _figure(width, height)
     try:
         title = scene.title().replace("\n", " · ")
         fig.text(0.5, 1 - 5 / height, title, ha="center", va="top", fontsize=9)
-        pad_x, bottom = FILM_PAD_PX / width, FILM_BOTTOM_PX / height
+        pad_x = FILM_PAD_PX / width
+        bottom = (FILM_BOTTOM_PX + (STRIP_PX if strip else 0)) / height
         panel_w, panel_h = panel_px / width, panel_px / height
         for i, tick in enumerate(ticks):
             left = pad_x + i * (panel_w + pad_x)
@@ -557,6 +568,11 @@ def write_filmstrip(
                 left + panel_w / 2, bottom - 3 / height, scene.status(tick), ha="center",
                 va="top", fontsize=6, color="0.2",
             )  # fmt: skip
+        if strip:
+            lane_ax = fig.add_axes(
+                (0.05, (FILM_BOTTOM_PX - 14) / height, 0.93, (STRIP_PX - 10) / height)
+            )
+            draw_lane_strip(lane_ax, history, [history.times[k] - history.times[0] for k in ticks])
         handles = scene.legend_handles()
         fig.legend(
             handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=len(handles),
@@ -568,9 +584,14 @@ def write_filmstrip(
     return out
 
 
-def filmstrip_size(panels: int, panel_px: int = PANEL_PX) -> tuple[int, int]:
-    """(width, height) in pixels of a filmstrip: square panels, a title and a legend."""
-    return panels * panel_px + FILM_PAD_PX * (panels + 1), panel_px + FILM_TOP_PX + FILM_BOTTOM_PX
+def filmstrip_size(
+    panels: int, panel_px: int = PANEL_PX, lane_strip: bool = False
+) -> tuple[int, int]:
+    """(width, height) in pixels of a filmstrip: square panels, a title and a legend, and the
+    lane-offset strip below the panels where the rollout has its lane frame."""
+    strip = STRIP_PX if lane_strip else 0
+    width = panels * panel_px + FILM_PAD_PX * (panels + 1)
+    return width, panel_px + FILM_TOP_PX + FILM_BOTTOM_PX + strip
 
 
 def load_run_rollout(

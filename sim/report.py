@@ -10,6 +10,10 @@ import numpy as np
 
 BOOTSTRAP_RESAMPLES = 2000
 TRAFFIC_NAMES = {"non_reactive": "CLS-NR", "reactive": "CLS-R"}
+#: The planner calls (1-based) at which the drift curve is read.
+DRIFT_CALLS = (1, 5, 10, 20)
+#: Road kinds of the drift curve by scenario layout; ``all`` takes every scenario.
+DRIFT_ROADS = {"straight": ("straight",), "curved": ("curve",)}
 
 
 def bootstrap_mean(
@@ -42,6 +46,7 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         for key in ("layout", "manoeuvre"):
             entry[f"by_{key}"] = by_group(ok, key)
         entry["per_scenario"] = per_scenario_summary([r["report"] for r in ok])
+        entry["drift"] = drift_curves(ok)
         metric_names = sorted({m for r in ok for m in r["metrics"]})
         entry["metrics"] = {
             m: float(np.mean([r["metrics"][m] for r in ok if r["metrics"].get(m) is not None]))
@@ -77,7 +82,14 @@ def per_scenario_summary(reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
     ttc = column("min_ttc_s")
     ttc = ttc[np.isfinite(ttc)]
+    first_off = np.array(
+        [r["first_off_drivable_s"] for r in reports if r.get("first_off_drivable_s") is not None]
+    )
+    sides = [r.get("off_side") for r in reports if r.get("first_off_drivable_s") is not None]
     return {
+        "first_off_drivable_s_median": float(np.median(first_off)) if len(first_off) else None,
+        "first_off_drivable_s_mean": float(first_off.mean()) if len(first_off) else None,
+        "off_side_counts": {side: sides.count(side) for side in ("left", "right") if side in sides},
         "route_completion_mean": float(column("route_completion").mean()),
         "at_fault_collision_share": float((column("at_fault_collisions") > 0).mean()),
         "off_drivable_share": float((column("time_off_drivable_area_s") > 0).mean()),
@@ -86,6 +98,37 @@ def per_scenario_summary(reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "min_ttc_s_median": float(np.median(ttc)) if len(ttc) else None,
         "max_abs_jerk_median": float(np.median(column("max_abs_jerk"))),
     }
+
+
+def drift_curves(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """At the planner calls of :data:`DRIFT_CALLS`, over the rollouts that reached them: the mean
+    and 90th percentile of the ego's |lateral offset| from its lane centre, the mean signed
+    offset and |heading error|, and the planned 4-second pose's mean signed offset; per road kind
+    (:data:`DRIFT_ROADS`) and over all. Rows without the lane frame are left out."""
+    lanes = [(r["layout"], r["meta"]["lane_frame"]) for r in rows if "lane_frame" in r["meta"]]
+    out: dict[str, Any] = {}
+    groups = {"all": None, **DRIFT_ROADS}
+    for road, layouts in groups.items():
+        chosen = [lane for layout, lane in lanes if layouts is None or layout in layouts]
+        curve = {}
+        for call in DRIFT_CALLS:
+            at = [lane for lane in chosen if len(lane["ego_offset_m"]) >= call]
+            if not at:
+                curve[str(call)] = {"n": 0}
+                continue
+            offset = np.array([lane["ego_offset_m"][call - 1] for lane in at])
+            heading = np.array([lane["ego_heading_error_rad"][call - 1] for lane in at])
+            plan = np.array([lane["plan_offset_m"][call - 1] for lane in at])
+            curve[str(call)] = {
+                "n": len(at),
+                "abs_offset_m_mean": float(np.abs(offset).mean()),
+                "abs_offset_m_p90": float(np.percentile(np.abs(offset), 90)),
+                "offset_m_mean": float(offset.mean()),
+                "abs_heading_error_deg_mean": float(np.degrees(np.abs(heading)).mean()),
+                "plan_offset_m_mean": float(plan.mean()),
+            }
+        out[road] = {"scenarios": len(chosen), "calls": curve}
+    return out
 
 
 def throughput(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -117,6 +160,22 @@ def summary_table(summary: dict[str, Any], title: str) -> str:
             f"{entry['scenarios']} scenarios, {entry['failed']} failed, "
             f"{entry['throughput']['simulated_s_per_wall_s']:.2f} sim s / wall s"
         )
+        per = entry["per_scenario"]
+        lines.append(
+            f"         off road {per.get('off_drivable_share', float('nan')):.0%}, "
+            f"at fault {per.get('at_fault_collision_share', float('nan')):.0%}, "
+            f"route done {per.get('route_completion_mean', float('nan')):.0%}"
+        )
+        for road, drift in entry.get("drift", {}).items():
+            calls = drift["calls"]
+            cells = [
+                f"{c}: {calls[c]['abs_offset_m_mean']:.2f}" if calls[c]["n"] else f"{c}: -"
+                for c in calls
+            ]
+            lines.append(
+                f"         |lane offset| m at call {', '.join(cells)} ({road}, "
+                f"{drift['scenarios']} scenarios)"
+            )
     for failure in summary["failed"][:10]:
         lines.append(
             f"  failed {failure['scenario_id']} ({failure['traffic']}): {failure['reason']}"

@@ -120,10 +120,10 @@ def test_filmstrip(cv_history: RolloutHistory, tmp_path: Path) -> None:
     scene = RolloutScene(cv_history)
     out = write_filmstrip(cv_history, tmp_path / "strip.png", scene=scene)
     with Image.open(out) as png:
-        assert png.size == filmstrip_size(5)
+        assert png.size == filmstrip_size(5, lane_strip=True)
     chosen = write_filmstrip(cv_history, tmp_path / "four.png", times=[0, 3, 6, 12], scene=scene)
     with Image.open(chosen) as png:
-        assert png.size == filmstrip_size(4)
+        assert png.size == filmstrip_size(4, lane_strip=True)
     with pytest.raises(PictureError, match="4 to 8 panels"):
         write_filmstrip(cv_history, tmp_path / "x.png", panels=2, scene=scene)
     with pytest.raises(PictureError, match="outside the rollout"):
@@ -176,7 +176,7 @@ def test_cli_picture(
         assert image.n_frames == len(animation_ticks(41, 4))
     assert main([*base, "--out", str(png), "--filmstrip", "--times", "0,1,2,4"]) == 0
     with Image.open(png) as image:
-        assert image.size == filmstrip_size(4)
+        assert image.size == filmstrip_size(4, lane_strip=True)
     capsys.readouterr()
 
     def error(*argv: str) -> str:

@@ -219,18 +219,9 @@ class LiveWorld:
 
     def route_progress(self, state: np.ndarray, near: float | None = None) -> float:
         """Arc length of the rear axle's projection on the route (within a window of ``near``)."""
-        lo, hi = 0, len(self.route_path)
-        if near is not None:
-            lo = max(int(np.searchsorted(self._route_s, near - PROJECTION_WINDOW_M)) - 1, 0)
-            hi = min(int(np.searchsorted(self._route_s, near + PROJECTION_WINDOW_M)) + 2, hi)
-        if hi - lo < 2:
-            lo, hi = max(hi - 2, 0), max(hi, 2)
-        s, _ = geo.project(
-            self.route_path[lo:hi],
-            self._route_s[lo:hi] - self._route_s[lo],
-            np.asarray(state[[X, Y]], dtype=np.float64)[None],
-        )
-        return float(s[0] + self._route_s[lo])
+        xy = np.asarray(state[[X, Y]], dtype=np.float64)
+        s, _ = geo.project_near(self.route_path, self._route_s, xy, near, PROJECTION_WINDOW_M)
+        return s
 
     @property
     def route_length(self) -> float:
@@ -298,25 +289,28 @@ class LiveWorld:
         token: str,
         blob_root: Path | None,
         lidar_rng: np.random.Generator | None = None,
+        log_name: str | None = None,
     ) -> dict[str, Any]:
         """One OpenScene frame dict of ``keyframe``, as the log writer writes it; with a
         ``blob_root``, its cameras (those given at construction) and LiDAR are rendered there
-        (paths relative to it), else the frame lists the paths only."""
+        (paths relative to it), else the frame lists the paths only. ``log_name`` names the log
+        the frame is written into (default: this world's log)."""
+        log_name = log_name or self.log_name
         names = LogContext(
             ident=self.identity,
-            log_name=self.log_name,
-            log_token=f"closed-loop-{self.log_name}",
-            scene_token=f"closed-loop-{self.log_name}",
+            log_name=log_name,
+            log_token=f"closed-loop-{log_name}",
+            scene_token=f"closed-loop-{log_name}",
             tokens=[token],
             route=self.route_ids,
             lidar_t=np.asarray(self.config.sensors.lidar_translation, float),
         )
-        lidar_rel = f"{self.log_name}/MergedPointCloud/{token}.pcd"
+        lidar_rel = f"{log_name}/MergedPointCloud/{token}.pcd"
         writer = self._sensors
         writer.sensors = blob_root is not None
         if writer.sensors:
             writer.blob_root = Path(blob_root)
-            writer.make_dirs(self.log_name)
+            writer.make_dirs(log_name)
         cams = writer.cameras(keyframe, names, token)
         if writer.sensors:
             writer.lidar(keyframe, lidar_rel, lidar_rng or np.random.default_rng(0))

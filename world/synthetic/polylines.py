@@ -115,6 +115,24 @@ def project(
     return s, lat
 
 
+def project_near(
+    points: np.ndarray, s_table: np.ndarray, query: np.ndarray, near: float | None, window: float
+) -> tuple[float, float]:
+    """Arc length and signed offset of one query [2] on a polyline, searched only within
+    ``window`` of arc length ``near`` (the whole line when ``near`` is None), so a line that
+    passes close to itself never snaps to its other piece."""
+    lo, hi = 0, len(points)
+    if near is not None:
+        lo = max(int(np.searchsorted(s_table, near - window)) - 1, 0)
+        hi = min(int(np.searchsorted(s_table, near + window)) + 2, hi)
+    if hi - lo < 2:
+        lo, hi = max(hi - 2, 0), max(hi, 2)
+    s, lateral = project(
+        points[lo:hi], s_table[lo:hi] - s_table[lo], np.asarray(query, dtype=np.float64)[None]
+    )
+    return float(s[0] + s_table[lo]), float(lateral[0])
+
+
 def wrap(angle: np.ndarray | float) -> np.ndarray | float:
     """Angle wrapped to [-π, π)."""
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
