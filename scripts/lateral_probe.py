@@ -76,6 +76,13 @@ def main() -> None:
     p.add_argument("--split", required=True, help="a recovery split")
     p.add_argument("--cache", type=Path, required=True)
     p.add_argument("--limit", type=int, default=800)
+    p.add_argument(
+        "--max-offset-m",
+        type=float,
+        default=None,
+        help="only samples this close to the lane centre (beyond half a lane the nearest lane "
+        "centre is another lane's, and the route's lane is not in the scene)",
+    )
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args()
     torch.set_grad_enabled(False)
@@ -85,6 +92,10 @@ def main() -> None:
     )
     dataset = CachedDataset(args.cache, args.split, config.features)
     records = _records(args.data, args.split)
+    if args.max_offset_m is not None:
+        records = {
+            t: r for t, r in records.items() if abs(r["start_offset_m"]) <= args.max_offset_m
+        }
     picks = [i for i, t in enumerate(dataset.tokens) if t in records][: args.limit]
     feats: dict[str, list[np.ndarray]] = {
         "bev_tokens": [],
@@ -116,6 +127,7 @@ def main() -> None:
     result = {
         "checkpoint": str(args.checkpoint),
         "split": args.split,
+        "max_offset_m": args.max_offset_m,
         "samples": len(y_off),
         "offset_m_std": float(y_off.std()),
         "heading_deg_std": float(y_head.std()),

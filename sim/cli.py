@@ -32,6 +32,7 @@ from artemis.sim.pictures import EVERY, PANELS, VIEW_M, draw_run_rollout
 from artemis.sim.planners import PlannerSpec, PlannerSpecError, parse_planner_spec
 from artemis.sim.report import summarise, summary_table
 from artemis.sim.runner import RunFolderError, RunSpec, execute, prepare_run, read_results
+from artemis.sim.tracking import PLAN_HEADINGS
 from artemis.world.scenarios import ClosedLoopScenario, list_closed_loop, stratified_draw
 
 SUMMARY_JSON = "summary.json"
@@ -73,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=EGO_STATUS,
         default="live",
         help="the planner's ego status: live, zero, or frozen at the start (probes)",
+    )
+    run.add_argument(
+        "--plan-headings",
+        choices=PLAN_HEADINGS,
+        default="planned",
+        help="the tracker follows the plan's headings, or each the direction along its path",
     )
     run.add_argument("--workers", type=int, default=1, help="rollouts at once")
     run.add_argument("--engine", choices=ENGINES, default="auto", help="how workers run")
@@ -244,6 +251,7 @@ def _run(args: argparse.Namespace) -> int:
         replan_hz=args.replan_hz,
         latency=latency,
         ego_status=args.ego_status,
+        plan_headings=args.plan_headings,
     )
     traffic = list(TRAFFIC) if args.traffic == "both" else [args.traffic]
     if spec.kind == "expert" and args.traffic == "both":

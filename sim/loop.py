@@ -35,7 +35,14 @@ from artemis.sim.history import AgentFrame, PlanRecord, RolloutHistory, Scenario
 from artemis.sim.lane_frame import LaneFrame, lane_record
 from artemis.sim.latency import Latency
 from artemis.sim.planners import ClosedLoopPlanner, PlanQuery
-from artemis.sim.tracking import PLAN_INTERVAL_S, ActivePlan, activate, track_step
+from artemis.sim.tracking import (
+    PLAN_HEADINGS,
+    PLAN_INTERVAL_S,
+    ActivePlan,
+    activate,
+    headings_along_path,
+    track_step,
+)
 from artemis.world.navsim.scene import Scene
 from artemis.world.scoring.config import ScoringConfig
 from artemis.world.scoring.states import HEADING, X, Y, to_local
@@ -60,8 +67,11 @@ class LoopConfig:
     route_end_margin_m: float = 2.0
     cameras: tuple[str, ...] = ("CAM_L0", "CAM_F0", "CAM_R0")
     ego_status: str = "live"
+    plan_headings: str = "planned"
 
     def __post_init__(self) -> None:
+        if self.plan_headings not in PLAN_HEADINGS:
+            raise ValueError(f"plan_headings {self.plan_headings!r}: one of {PLAN_HEADINGS}")
         if self.traffic not in TRAFFIC:
             raise ValueError(f"traffic {self.traffic!r}: one of {TRAFFIC}")
         if self.ego_status not in EGO_STATUS:
@@ -192,8 +202,8 @@ def run_rollout(
     """Drive ``planner`` (``None``: the expert) through ``scenario``; see the module doc.
 
     ``start_state`` [11] puts the ego elsewhere than the log had it at the start (a perturbed
-    start, :mod:`artemis.sim.recovery`); the planner is then in force from the first tick, not
-    the log's own future."""
+    start, :mod:`artemis.sim.recovery`); at zero latency the planner's first plan is then in
+    force from the first tick, never the log's own future."""
     if start_state is not None and planner is None:
         raise ValueError("a perturbed start needs a planner: the expert drives the log's ego")
     scoring = scoring or ScoringConfig()
@@ -279,6 +289,8 @@ def run_rollout(
                         scene, now, future, lambda s=scene, x=now: _pdm_plan(s, x, scoring)
                     )
                     poses = np.asarray(planner.plan(query), dtype=np.float64)
+                    if config.plan_headings == "path" and poses.shape == (8, 3):
+                        poses = headings_along_path(poses)
                     wall = time.perf_counter() - tick
                     tick = timing.add("planner", tick)
                     latency = config.latency.seconds(wall)

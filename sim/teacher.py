@@ -24,10 +24,10 @@ import numpy as np
 
 from artemis.sim.lane_frame import LaneFrame
 from artemis.sim.planners import PlanQuery
+from artemis.sim.tracking import MIN_TRAVEL_M, headings_along_path
 
 PLAN_INTERVAL_S = 0.5
 REJOIN_S = 3.0
-MIN_TRAVEL_M = 0.05  # below this between poses, the heading is PDM-Closed's own
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
@@ -52,12 +52,7 @@ def rejoin(poses: np.ndarray, rejoin_s: float = REJOIN_S) -> np.ndarray:
     normal = np.stack([-np.sin(poses[:, 2]), np.cos(poses[:, 2])], axis=1)
     out = poses.copy()
     out[:, :2] += normal * (offset * fade)[:, None]
-    previous = np.vstack([np.zeros((1, 2)), out[:-1, :2]])
-    following = np.vstack([out[1:, :2], 2 * out[-1:, :2] - out[-2:-1, :2]])
-    step = following - previous
-    moving = np.linalg.norm(out[:, :2] - previous, axis=1) >= MIN_TRAVEL_M
-    out[moving, 2] = np.arctan2(step[moving, 1], step[moving, 0])
-    return out
+    return headings_along_path(out)
 
 
 class RejoinTeacher:

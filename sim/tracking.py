@@ -19,6 +19,26 @@ from artemis.world.scoring.simulation import (
 from artemis.world.scoring.states import HEADING, X, Y, to_global
 
 PLAN_INTERVAL_S = 0.5  # NAVSIM's 8 poses over 4 s
+MIN_TRAVEL_M = 0.05  # below this between poses, a pose keeps its own heading
+#: How a plan's headings reach the tracker: ``planned`` as the planner gave them; ``path`` each
+#: the direction of travel along the plan's own positions, as in a driven log. The LQR tracker
+#: steers by the headings (its curvature feedforward and its heading error), so a plan whose
+#: positions curve back to the lane while its headings face along it is followed late.
+PLAN_HEADINGS = ("planned", "path")
+
+
+def headings_along_path(poses: np.ndarray) -> np.ndarray:
+    """[N, 3] poses (ego frame, the ego at the origin) with each heading the direction from the
+    pose before to the pose after (the origin before the first; the last step after the last);
+    poses that barely move keep their own."""
+    out = np.asarray(poses, dtype=np.float64).copy()
+    xy = out[:, :2]
+    previous = np.vstack([np.zeros((1, 2)), xy[:-1]])
+    following = np.vstack([xy[1:], 2 * xy[-1:] - xy[-2:-1]])
+    step = following - previous
+    moving = np.linalg.norm(xy - previous, axis=1) >= MIN_TRAVEL_M
+    out[moving, 2] = np.arctan2(step[moving, 1], step[moving, 0])
+    return out
 
 
 @dataclass

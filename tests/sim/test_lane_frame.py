@@ -1,5 +1,6 @@
 """The lane-frame instrument (sim/lane_frame.py) and its place in every rollout: offsets and
-heading errors against the route's lane centre, the drift curve and the departure side."""
+heading errors against the route's lane centre, the drift curve and the departure side; the
+ego-status probes; and the sensors-only planner held to the scene it is given."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from artemis.sim.history import ScenarioRef
 from artemis.sim.lane_frame import LaneFrame, lane_record, plan_pose_global
 from artemis.sim.loop import LoopConfig, run_rollout
 from artemis.sim.metrics import score_rollout
-from artemis.sim.planners import PlanQuery
+from artemis.sim.planners import PlannerSpec, PlanQuery, build_planner
 from artemis.sim.report import DRIFT_CALLS, drift_curves
 from artemis.world.scoring.states import HEADING, STATE_SIZE, X, Y
 
@@ -22,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from closed_loop_split import generate, scenario_refs
 
+DEMO = Path(__file__).resolve().parents[2] / "bundles" / "artemis-demo"
 FAST = LoopConfig(replan_hz=2.0, horizon_s=6.0, traffic="non_reactive")
 
 
@@ -159,3 +161,70 @@ def test_the_ego_status_probes(scenarios: list[ScenarioRef], mode: str) -> None:
 def test_an_unknown_status_mode_is_refused() -> None:
     with pytest.raises(ValueError, match="ego_status"):
         LoopConfig(ego_status="made-up")
+
+
+def _privileged() -> np.ndarray:
+    raise AssertionError("a sensors-only planner asked for PDM-Closed's privileged plan")
+
+
+class Blinded:
+    """Plans each call twice: as given, and with every privileged field poisoned."""
+
+    needs_sensors = True
+    name = "blinded"
+
+    def __init__(self, planner) -> None:
+        self.planner, self.calls = planner, 0
+
+    def plan(self, query: PlanQuery) -> np.ndarray:
+        given = self.planner.plan(query)
+        blind = PlanQuery(query.scene, np.full(11, np.nan), None, _privileged)
+        np.testing.assert_array_equal(self.planner.plan(blind), given)
+        self.calls += 1
+        return given
+
+
+def test_the_sensors_only_bundle_plans_from_the_scene_alone(
+    scenarios: list[ScenarioRef],
+) -> None:
+    """A sensors-only row reads only what POST /plan receives: the scene, never the
+    privileged state the loop hands the references (true state, logged future, PDM-Closed)."""
+    scenario = scenarios[0]
+    root = Path(scenario.data_root)
+    planner = Blinded(build_planner(PlannerSpec("bundle", str(DEMO)), root, scenario.split))
+    run_rollout(scenario, planner, LoopConfig(replan_hz=2.0, horizon_s=3.0), "blinded")
+    assert planner.calls == 6
+
+
+def test_along_the_logged_path_the_loop_status_is_the_logs(scenarios: list[ScenarioRef]) -> None:
+    """The loop builds the ego status from the ego's state as the log writer does: along the
+    log's own states every frame's velocity, acceleration and lateral acceleration (v x yaw
+    rate there, v² x curvature in the writer: the same number to rounding) are the log's."""
+    from artemis.world.navsim.logs import list_logs, load_log
+    from artemis.world.synthetic.live import LiveWorld
+
+    root = Path(scenarios[0].data_root)
+    path = list_logs(root, scenarios[0].split)[0]
+    frames = load_log(path)
+    world = LiveWorld(root, scenarios[0].split, path.stem)
+    for k in range(0, len(frames), 3):
+        world.run_to_frame(k)
+        frame = world.frame(world.keyframe(world.ego_state(), world.snapshot()), "t", None)
+        np.testing.assert_allclose(
+            frame["ego_dynamic_state"], frames[k]["ego_dynamic_state"], rtol=1e-12, atol=1e-12
+        )
+
+
+def test_plan_headings_along_the_path() -> None:
+    from artemis.sim.tracking import headings_along_path
+
+    poses = np.zeros((8, 3))
+    poses[:, 0] = np.arange(1, 9) * 2.0
+    poses[:, 1] = np.arange(1, 9) * 2.0  # 45° left, headings given as straight ahead
+    out = headings_along_path(poses)
+    np.testing.assert_allclose(out[:, 2], math.pi / 4)
+    np.testing.assert_array_equal(out[:, :2], poses[:, :2])
+    standing = headings_along_path(np.full((8, 3), 0.3))
+    np.testing.assert_allclose(standing[1:, 2], 0.3)  # poses that do not move keep theirs
+    with pytest.raises(ValueError, match="plan_headings"):
+        LoopConfig(plan_headings="sideways")
