@@ -156,6 +156,7 @@ def _collect(
 ) -> tuple[list[Any], dict[str, Any]]:
     from artemis.core.parallel import run_tasks
     from artemis.sim.recovery import RecoveryTask
+    from artemis.sim.tracking import PLAN_INTERVAL_S
 
     refs = _refs(args.data, args.split, args.scenarios, 1000 + i)
     jobs = [_RolloutJob(r, student, beta, i) for r in refs]
@@ -165,19 +166,20 @@ def _collect(
         for c, (t, state) in enumerate(result.get("calls", [])):
             if c % args.every:
                 continue
-            frame = ref.start_frame + round(t / 0.5)
+            frame = ref.start_frame + round(t / PLAN_INTERVAL_S)  # a log frame every call
             tasks.append(
                 RecoveryTask(replace(ref, start_frame=frame), i, tuple(state), tag=f"d{i}c{c:02d}f")
             )
     scores = [r["score"] for r in results if "score" in r]
-    print(
-        f"iteration {i}: {len(tasks)} visited states, mean CLS-R {np.mean(scores):.3f}", flush=True
-    )
+    mean = f"{np.mean(scores):.3f}" if scores else "-"
+    print(f"iteration {i}: {len(tasks)} visited states, mean CLS-R {mean}", flush=True)
     return tasks, {
         "rollouts": len(results),
         "failed": sum("error" in r for r in results),
         "cls_r_mixed_mean": float(np.mean(scores)) if scores else None,
-        "off_road_share": float(np.mean([r["off_road"] for r in results if "score" in r])),
+        "off_road_share": float(np.mean([r["off_road"] for r in results if "score" in r]))
+        if scores
+        else None,
     }
 
 

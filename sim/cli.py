@@ -73,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--ego-status",
         choices=EGO_STATUS,
         default="live",
-        help="the planner's ego status: live, zero, or frozen at the start (probes)",
+        help="the planner's ego status: live, zero, frozen at the start, or without its "
+        "acceleration (probes)",
     )
     run.add_argument(
         "--plan-headings",

@@ -50,9 +50,10 @@ from artemis.world.synthetic.live import LiveWorld, WorldSnapshot, lidar_rng
 
 TRAFFIC = ("non_reactive", "reactive")
 #: What the planner's ego status (velocity, acceleration) is: ``live`` as the log writer derives
-#: it from the ego's state now; ``zero``; ``frozen`` at the scenario's start. The last two are
-#: probes of how much a planner drives by its own status (a feedback loop) instead of its sensors.
-EGO_STATUS = ("live", "zero", "frozen")
+#: it from the ego's state now; ``zero``; ``frozen`` at the scenario's start; ``no-acceleration``
+#: the live velocity with the acceleration zeroed. The last three are probes of how much a
+#: planner drives by its own status (a feedback loop) instead of its sensors.
+EGO_STATUS = ("live", "zero", "frozen", "no-acceleration")
 NAVSIM_HISTORY_FRAMES = 4  # the current frame and 3 before it, 0.5 s apart
 
 
@@ -180,6 +181,8 @@ class _SceneBuilder:
             frame["ego_dynamic_state"] = [0.0] * len(status)
         elif self.ego_status == "frozen":
             frame["ego_dynamic_state"] = [float(v) for v in self._first_status]
+        elif self.ego_status == "no-acceleration":
+            frame["ego_dynamic_state"] = [float(status[0]), float(status[1]), 0.0, 0.0]
 
 
 def _pdm_plan(scene: Scene, state: np.ndarray, scoring: ScoringConfig) -> np.ndarray:

@@ -144,7 +144,7 @@ class StatusRecorder(HoldLine):
         return super().plan(query)
 
 
-@pytest.mark.parametrize("mode", ["live", "zero", "frozen"])
+@pytest.mark.parametrize("mode", ["live", "zero", "frozen", "no-acceleration"])
 def test_the_ego_status_probes(scenarios: list[ScenarioRef], mode: str) -> None:
     recorder = StatusRecorder()
     run_rollout(scenarios[0], recorder, LoopConfig(replan_hz=2.0, horizon_s=4.0, ego_status=mode))
@@ -154,6 +154,8 @@ def test_the_ego_status_probes(scenarios: list[ScenarioRef], mode: str) -> None:
         assert not seen.any()
     elif mode == "frozen":
         assert (seen == seen[0]).all() and seen[0, 0] > 0
+    elif mode == "no-acceleration":
+        assert not seen[:, 2:].any() and len(set(seen[:, 0])) > 1
     else:
         assert len({tuple(row) for row in seen}) > 1  # the status follows the ego
 
