@@ -140,14 +140,11 @@ def _validate(args: argparse.Namespace, checkpoint: str, out: Path) -> dict[str,
 
 
 def _val_l1(train_run: Path) -> float | None:
-    metrics = train_run / "metrics.jsonl"
-    if not metrics.exists():
+    from artemis.model.training.metrics import METRICS_NAME, read_metrics
+
+    if not (train_run / METRICS_NAME).exists():
         return None
-    values = [
-        row["l1"]
-        for row in map(json.loads, metrics.read_text().splitlines())
-        if row.get("kind") == "val" and "l1" in row
-    ]
+    values = [r["l1"] for r in read_metrics(train_run) if r.get("kind") == "val" and "l1" in r]
     return float(values[-1]) if values else None
 
 

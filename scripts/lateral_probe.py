@@ -26,23 +26,19 @@ from artemis.core.provenance import git_commit
 from artemis.model.checkpoint import load_model
 from artemis.model.data.cache import CacheBuildConfig, build_cache
 from artemis.model.data.dataset import CachedDataset
-from artemis.world.synthetic.writer import token
+from artemis.sim.recovery import HISTORY_FRAMES, RECOVERY_DIR, frame_token, records_in
 
 RIDGE = (1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0)  # λ grid, relative to the mean kernel diagonal
 FOLDS = 5
 
 
 def _records(data: Path, split: str) -> dict[str, dict]:
-    """Recovery records by the token of their current frame (index 3 of the written log)."""
-    folder = data / "recovery" / split
-    out = {}
-    for path in folder.glob("*.json"):
-        if path.stem in ("config", "summary"):
-            continue
-        record = json.loads(path.read_text())
-        if record["kept"]:
-            out[token("recovery", split, record["log_name"], 3)] = record
-    return out
+    """Kept recovery records by the token of their current frame."""
+    return {
+        frame_token(split, r["log_name"], HISTORY_FRAMES): r
+        for r in records_in(data / RECOVERY_DIR / split)
+        if r["kept"]
+    }
 
 
 def _cv_ridge(x: np.ndarray, y: np.ndarray, seed: int = 0) -> dict[str, float]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ from artemis.sim.history import ScenarioRef
 from artemis.sim.loop import LoopConfig, run_rollout
 from artemis.sim.metrics import score_rollout
 from artemis.sim.planners import PlannerSpec, build_planner
-from artemis.sim.recovery import Perturbation
+from artemis.sim.recovery import Perturbation, teacher_scoring
 from artemis.sim.teacher import RejoinTeacher
 from artemis.world.scenarios import list_closed_loop, stratified_draw
 from artemis.world.scoring.config import ScoringConfig
@@ -30,7 +29,7 @@ READ_AT_S = (1.0, 2.0, 3.0, 5.0)
 
 def _teachers(root: Path, split: str) -> dict:
     base = ScoringConfig()
-    centreline = replace(base, pdm_closed=replace(base.pdm_closed, lateral_offsets=()))
+    centreline = teacher_scoring(())
     pdm = build_planner(PlannerSpec("pdm-closed"), root, split)
     return {
         "pdm-closed (devkit offsets -1, +1 m)": (pdm, base),

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from artemis.world.scoring.states import HEADING, X, Y
+from artemis.sim.history import PlanRecord
+from artemis.world.scoring.states import HEADING, X, Y, to_global
 from artemis.world.synthetic import polylines as geo
 
 SEARCH_WINDOW_M = 25.0  # how far along the path a projection may move from the previous one
@@ -65,21 +66,19 @@ class LaneFrame:
 
 def plan_pose_global(origin: np.ndarray, poses: np.ndarray, index: int = PLAN_POSE) -> np.ndarray:
     """The plan's pose ``index`` ([8, 3], ego frame of ``origin`` [x, y, heading]) made global."""
-    x, y, h = (float(v) for v in origin)
-    px, py, ph = (float(v) for v in np.asarray(poses, dtype=np.float64)[index])
-    c, s = np.cos(h), np.sin(h)
-    return np.array([x + c * px - s * py, y + s * px + c * py, h + ph])
+    pose = np.asarray(poses, dtype=np.float64)[index]
+    return to_global(np.asarray(origin, dtype=np.float64), pose[None])[0]
 
 
 def lane_record(
     frame: LaneFrame,
     ego: np.ndarray,
     times: np.ndarray,
-    calls: list[tuple[float, np.ndarray, np.ndarray]],
+    plans: list[PlanRecord],
 ) -> dict[str, list[float]]:
     """The rollout's lane-frame series for its history's ``meta``: every tick's ego offset and
-    heading error, and at every planner call (``(t, origin state, poses [8, 3])``) the ego's and
-    the planned 4-second pose's."""
+    heading error, and at every planner call the ego's and the planned 4-second pose's (a plan's
+    poses are in the ego frame of the tick it was asked at)."""
     ticks = frame.locate_states(ego)
     out: dict[str, list[float]] = {
         "tick_offset_m": [p.offset_m for p in ticks],
@@ -90,12 +89,13 @@ def lane_record(
         "plan_offset_m": [],
         "plan_heading_error_rad": [],
     }
-    for t, origin, poses in calls:
-        k = int(np.clip(np.searchsorted(times, t - 1e-9), 0, len(ticks) - 1))
+    for plan in plans:
+        k = int(np.clip(np.searchsorted(times, plan.t_request - 1e-9), 0, len(ticks) - 1))
         here = ticks[k]
-        reach = float(np.hypot(*np.asarray(poses, dtype=np.float64)[PLAN_POSE, :2]))
-        ahead = frame.locate(plan_pose_global(origin[[X, Y, HEADING]], poses), here.s + reach)
-        out["call_t"].append(float(t))
+        reach = float(np.hypot(*np.asarray(plan.poses, dtype=np.float64)[PLAN_POSE, :2]))
+        origin = np.asarray(ego[k], dtype=np.float64)[[X, Y, HEADING]]
+        ahead = frame.locate(plan_pose_global(origin, plan.poses), here.s + reach)
+        out["call_t"].append(float(plan.t_request))
         out["ego_offset_m"].append(here.offset_m)
         out["ego_heading_error_rad"].append(here.heading_error_rad)
         out["plan_offset_m"].append(ahead.offset_m)

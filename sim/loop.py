@@ -236,7 +236,6 @@ def run_rollout(
     lights: list[list[tuple[str, bool]]] = []
     plans: list[PlanRecord] = []
     call_wall_s: list[float] = []  # every planner call's wall time, whatever the latency model
-    calls: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, ego state, poses) per call
     end = steps + 1
     if planner is None:
         for k in range(end):
@@ -299,7 +298,6 @@ def run_rollout(
                     latency = config.latency.seconds(wall)
                     plan = activate(t, state, poses, sim, vehicle)
                     plans.append(PlanRecord(t, t + latency, latency, poses))
-                    calls.append((t, now, poses))
                     call_wall_s.append(wall)
                     pending.append((t + latency, plan))
                 while pending and pending[0][0] <= t + 1e-9:
@@ -313,7 +311,7 @@ def run_rollout(
             shutil.rmtree(tmp, ignore_errors=True)
     count = len(ego)
     times = np.arange(count) * world.dt
-    lanes = lane_record(LaneFrame(world.route_path), np.array(ego), times, calls)
+    lanes = lane_record(LaneFrame(world.route_path), np.array(ego), times, plans)
     return RolloutHistory(
         scenario=scenario,
         traffic=config.traffic,

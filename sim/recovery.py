@@ -211,11 +211,15 @@ def teacher_check(
     return None
 
 
-def teacher_scoring(config: RecoveryConfig) -> ScoringConfig:
-    """The scorer's config with the teacher's PDM-Closed lateral offsets."""
+def teacher_scoring(lateral_offsets: tuple[float, ...]) -> ScoringConfig:
+    """The scorer's config with these PDM-Closed lateral offsets (the teacher's)."""
     base = ScoringConfig()
-    pdm = replace(base.pdm_closed, lateral_offsets=tuple(config.teacher_lateral_offsets))
-    return replace(base, pdm_closed=pdm)
+    return replace(base, pdm_closed=replace(base.pdm_closed, lateral_offsets=lateral_offsets))
+
+
+def frame_token(out_split: str, log_name: str, index: int) -> str:
+    """The token of frame ``index`` of a written sample log (``HISTORY_FRAMES``: its scene)."""
+    return token("recovery", out_split, log_name, index)
 
 
 def make_sample(task: RecoveryTask, config: RecoveryConfig) -> dict[str, Any]:
@@ -261,7 +265,12 @@ def make_sample(task: RecoveryTask, config: RecoveryConfig) -> dict[str, Any]:
         cameras=(),
     )
     rollout = run_rollout(
-        scenario, teacher, loop, config.teacher, teacher_scoring(config), start_state=start_state
+        scenario,
+        teacher,
+        loop,
+        config.teacher,
+        teacher_scoring(tuple(config.teacher_lateral_offsets)),
+        start_state=start_state,
     )
     score = score_rollout(rollout)
     ticks = config.future_frames * FRAME_TICKS + 1
@@ -305,7 +314,7 @@ def _write_log(
         lights = [(int(c), bool(r)) for c, r in rollout.lights[k]]
         snapshot = WorldSnapshot(t0 + float(rollout.times[k]), _agents(rollout.agents[k]), lights)
         keyframes.append(world.keyframe(labels[j - 1], snapshot))
-    tokens = [token("recovery", config.out_split, name, i) for i in range(len(keyframes))]
+    tokens = [frame_token(config.out_split, name, i) for i in range(len(keyframes))]
     current = HISTORY_FRAMES
     frames = []
     for i, keyframe in enumerate(keyframes):
@@ -359,7 +368,11 @@ def write_record(config: RecoveryConfig, record: dict[str, Any]) -> None:
 
 
 def read_records(config: RecoveryConfig) -> list[dict[str, Any]]:
-    folder = record_dir(config)
+    return records_in(record_dir(config))
+
+
+def records_in(folder: Path) -> list[dict[str, Any]]:
+    """Every sample record of a recovery split's record folder, kept or dropped."""
     return [
         json.loads(p.read_text())
         for p in sorted(folder.glob("*.json"))

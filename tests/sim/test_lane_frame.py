@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from artemis.sim.history import ScenarioRef
+from artemis.sim.history import PlanRecord, ScenarioRef
 from artemis.sim.lane_frame import LaneFrame, lane_record, plan_pose_global
 from artemis.sim.loop import LoopConfig, run_rollout
 from artemis.sim.metrics import score_rollout
@@ -67,9 +67,8 @@ def test_lane_record_reads_the_ego_and_its_plan_at_every_call() -> None:
     plan = np.zeros((8, 3))
     plan[:, 0] = np.arange(1, 9) * 5.0
     plan[-1, 1] = 0.5  # its 4 s pose 0.5 m left of the ego's heading line
-    record = lane_record(
-        frame, ego, np.arange(11) * 0.1, [(0.0, ego[0], plan), (0.5, ego[5], plan)]
-    )
+    plans = [PlanRecord(0.0, 0.0, 0.0, plan), PlanRecord(0.5, 0.5, 0.0, plan)]
+    record = lane_record(frame, ego, np.arange(11) * 0.1, plans)
     assert record["ego_offset_m"] == pytest.approx([0.0, -0.5])
     assert record["plan_offset_m"] == pytest.approx([0.5, 0.0])
     assert len(record["tick_offset_m"]) == 11
