@@ -36,6 +36,21 @@ def metric(server: ServerProcess, line_start: str) -> float:
     return 0.0
 
 
+def admitted_plans(server: ServerProcess) -> tuple[float, float]:
+    """(queued, admitted) from one scrape: admitted counts the plans waiting, running and
+    already answered, so it reaches the number sent only once every connection is accepted."""
+    queued = in_flight = answered = 0.0
+    for line in server.get("/metrics").text.splitlines():
+        value = line.rsplit(" ", 1)[-1]
+        if line.startswith("artemis_queue_depth "):
+            queued = float(value)
+        elif line.startswith("artemis_in_flight "):
+            in_flight = float(value)
+        elif line.startswith("artemis_http_requests_total{") and 'route="/plan"' in line:
+            answered += float(value)
+    return queued, queued + in_flight + answered
+
+
 def wait_for(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -> None:
     deadline = time.monotonic() + timeout_s
     while not condition():
@@ -159,7 +174,13 @@ def terminate_under_load(
         server.wait_ready()
         results: list[httpx.Response | Exception] = []
         threads = [fire(server.url, body, results) for _ in range(requests)]
-        wait_for(lambda: metric(server, "artemis_queue_depth") >= queued, "a queue under load")
+        # SIGTERM only once every request is admitted: a connection still being opened when the
+        # listener closes is refused by the kernel, which is not the server losing a request.
+        def loaded() -> bool:
+            waiting, admitted = admitted_plans(server)
+            return waiting >= queued and admitted >= requests
+
+        wait_for(loaded, "a queue under load with every request admitted")
         server.terminate()
         for thread in threads:
             thread.join(WAIT_S * 2)
