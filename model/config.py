@@ -78,6 +78,11 @@ class PlannerConfig:
     ``waypoint_feedback`` says how a (sampled) waypoint feeds the next step;
     ``command_experts`` maps the driving command (left, straight, right, unknown) to the
     private expert used by command routing; ``forced_expert`` is the expert of forced routing.
+    ``ego_acceleration`` False zeroes the acceleration of the ego status inside the network
+    (a constant mask before the status encoder, so the exported graphs and every caller
+    agree): in closed loop the measured acceleration echoes the planner's own last plan, a
+    copycat shortcut (Codevilla et al. 2019; PlanTF drops the state for the same reason);
+    Transfuser feeds it, hence the default.
     ``kind="transfuser"`` replaces the whole planner by the Transfuser-style baseline
     (``model/transfuser_planner.py``: one query, decoder, MLP to all poses), using
     ``d_model``, ``num_heads``, ``d_ffn``, ``dropout``, ``encoder_layers`` (its decoder
@@ -107,6 +112,7 @@ class PlannerConfig:
     command_experts: tuple[int, int, int, int] = (0, 1, 2, 3)
     forced_expert: int = 0
     head_hidden: int = 256
+    ego_acceleration: bool = True
 
 
 @dataclass(frozen=True)
@@ -205,11 +211,13 @@ class ArtemisConfig:
 
 def same_architecture(a: ArtemisConfig, b: ArtemisConfig) -> bool:
     """Whether ``b`` can start from ``a``'s weights: equal configs once ``a`` takes ``b``'s camera
-    input size and losses (neither changes a parameter; see the training loop's ``--init-from``)."""
+    input size, losses and ego-acceleration mask (none changes a parameter; see the training
+    loop's ``--init-from``)."""
     camera = replace(
         a.features.camera, width=b.features.camera.width, height=b.features.camera.height
     )
-    return a.replace(features=replace(a.features, camera=camera), loss=b.loss) == b
+    planner = replace(a.planner, ego_acceleration=b.planner.ego_acceleration)
+    return a.replace(features=replace(a.features, camera=camera), loss=b.loss, planner=planner) == b
 
 
 def paper_config() -> ArtemisConfig:

@@ -36,13 +36,22 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from artemis.core.config import STATUS_DIM
+from artemis.core.config import STATUS_ACCELERATION, STATUS_DIM
 from artemis.model.attention import attend, key_values
 from artemis.model.config import PlannerConfig
 from artemis.model.moe import DISPATCH_MODES, build_moe, check_route_mask_shape
 
 _NEG = -1e9
 CONTEXT_PREFIX = 2  # TE_t and Q_s precede the planning queries in C_t
+
+
+def status_mask(config: PlannerConfig) -> Tensor:
+    """[STATUS_DIM] ones, with zeros at the acceleration where ``config.ego_acceleration`` is
+    off: the status encoder's input is ``status * mask``, one graph for both settings."""
+    mask = torch.ones(STATUS_DIM)
+    if not config.ego_acceleration:
+        mask[STATUS_ACCELERATION] = 0.0
+    return mask
 
 
 class StepOutput(NamedTuple):
@@ -148,6 +157,7 @@ class AutoregressivePlanner(nn.Module):
         self.register_buffer(
             "waypoint_scale", torch.tensor(config.waypoint_scale), persistent=False
         )
+        self.register_buffer("status_mask", status_mask(config), persistent=False)
 
     @property
     def num_experts(self) -> int:
@@ -169,7 +179,7 @@ class AutoregressivePlanner(nn.Module):
         """Q_s from the current ego status only: status [B,8] -> [B,D]."""
         if status.ndim != 2 or status.shape[1] != STATUS_DIM:
             raise ValueError(f"status must be [B,{STATUS_DIM}], got {tuple(status.shape)}")
-        return self.ego_mlp(status)
+        return self.ego_mlp(status * self.status_mask)
 
     def initial_queries(self, batch: int) -> Tensor:
         """The query buffer [B,T,D]: learned queries plus the positional embedding (once)."""

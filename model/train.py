@@ -48,6 +48,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=None, help=f"default {d.lr}")
     p.add_argument("--device", choices=("cpu", "cuda"), default=None, help="default cpu")
     p.add_argument("--dispatch", choices=DISPATCHES, default=None, help="MoE dispatch in training")
+    p.add_argument(
+        "--no-ego-acceleration",
+        action="store_true",
+        help="the planner never sees the ego acceleration (model config "
+        "planner.ego_acceleration=false: masked inside the network, exported with it)",
+    )
     p.add_argument("--val-every", type=int, default=None, help=f"steps, default {d.val_every}")
     p.add_argument(
         "--checkpoint-every", type=int, default=None, help=f"default {d.checkpoint_every}"
@@ -114,6 +120,8 @@ def model_config_from_args(args: argparse.Namespace) -> ArtemisConfig:
     config = resolve_config(args.config)
     if args.dispatch is not None:
         config = config.replace(planner=dataclasses.replace(config.planner, dispatch=args.dispatch))
+    if args.no_ego_acceleration:
+        config = config.replace(planner=dataclasses.replace(config.planner, ego_acceleration=False))
     return config
 
 

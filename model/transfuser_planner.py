@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from artemis.core.config import STATUS_DIM
 from artemis.model.config import PlannerConfig
-from artemis.model.planner import PlannerOutput
+from artemis.model.planner import PlannerOutput, status_mask
 
 POSE_DIM = 3
 
@@ -56,12 +56,13 @@ class TransfuserPlanner(nn.Module):
         self.register_buffer(
             "waypoint_scale", torch.tensor(config.waypoint_scale), persistent=False
         )
+        self.register_buffer("status_mask", status_mask(config), persistent=False)
 
     def encode_ego(self, status: Tensor) -> Tensor:
         """The ego-status token [B,D] (navsim's ``_status_encoding``)."""
         if status.ndim != 2 or status.shape[1] != STATUS_DIM:
             raise ValueError(f"status must be [B,{STATUS_DIM}], got {tuple(status.shape)}")
-        return self.status_encoding(status)
+        return self.status_encoding(status * self.status_mask)
 
     def poses(self, bev_tokens: Tensor, ego_query: Tensor) -> tuple[Tensor, Tensor]:
         """(poses [B,T,3], the decoded planning query [B,D])."""

@@ -69,16 +69,17 @@ def load_initial_weights(model: nn.Module, config: ArtemisConfig, path: str | Pa
     """Start from another run's weights (fine-tuning), a training or a weights-only checkpoint;
     its optimizer, schedule and data position are not taken: this run's stages start afresh.
 
-    The model configs must match except for the losses and the camera input size: the image
-    branch is convolutional and pools to fixed anchors, so the same weights fit a larger input,
-    and fine-tuning at a higher resolution than the first training is the FixRes recipe.
+    The model configs must match except for the losses, the camera input size and the ego
+    acceleration mask: the image branch is convolutional and pools to fixed anchors, so the
+    same weights fit a larger input (fine-tuning at a higher resolution than the first training
+    is the FixRes recipe), and the mask changes an input, not a parameter.
     """
     payload = load_weights(path)
     if not same_architecture(ArtemisConfig.from_dict(payload["config"]), config):
         raise ValueError(
             f"--init-from {path}: its model config differs from this run's --config; "
-            "fine-tuning needs the same architecture (only the losses and the camera input "
-            "size may change)"
+            "fine-tuning needs the same architecture (only the losses, the camera input "
+            "size and planner.ego_acceleration may change)"
         )
     model.load_state_dict(payload["model"])
 

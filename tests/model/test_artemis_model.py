@@ -209,3 +209,27 @@ def test_forward_command_prints_plan_and_routing(capsys: pytest.CaptureFixture[s
     assert len(re.findall(r"^\s+step \d+: top-k \[\d+, \d+\]", text, flags=re.M)) == 8
     assert len(re.findall(r"^\s+expert \d+: \(", text, flags=re.M)) == 5
     assert forward_main(["--config", "no/such/config.json"]) == 2
+
+
+@pytest.mark.parametrize("kind", ["artemis", "transfuser"])
+def test_without_ego_acceleration_no_output_depends_on_it(kind: str) -> None:
+    """``planner.ego_acceleration=False`` masks the acceleration inside the network: the plan
+    and the exported perception graph's ego query are the same whatever it is; with the
+    default they are not."""
+    from artemis.export.onnx_export import PerceptionGraph, TransfuserPerceptionGraph
+
+    graph = PerceptionGraph if kind == "artemis" else TransfuserPerceptionGraph
+    for masked in (True, False):
+        config = DEMO.replace(planner=replace(DEMO.planner, kind=kind, ego_acceleration=not masked))
+        model = _model(config).eval()
+        camera, lidar, status = _batch(model, 2)
+        moving = status.clone()
+        moving[:, 6:] = torch.tensor([1.5, -2.0])
+        with torch.no_grad():
+            a, b = model(camera, lidar, status), model(camera, lidar, moving)
+            ego_a, ego_b = (
+                graph(model)(camera, lidar, status)[1],
+                graph(model)(camera, lidar, moving)[1],
+            )
+        assert torch.equal(a["trajectory"], b["trajectory"]) is masked
+        assert torch.equal(ego_a, ego_b) is masked

@@ -197,8 +197,32 @@ def test_init_from_a_weights_only_checkpoint_at_a_larger_camera_size_and_other_l
     assert tuned["config"]["features"]["camera"]["width"] == 384
     assert tuned["config"]["loss"]["pose_l1_weights"] == (1.0, 3.0, 1.0)
     wider_net = larger.replace(perception=replace(larger.perception, image_anchors=(4, 16)))
-    with pytest.raises(ValueError, match="only the losses and the camera input size may"):
+    with pytest.raises(ValueError, match="only the losses, the camera input size and"):
         Trainer(wider_net, tune, train_set, tmp_path / "x", init_distributed("cpu"))
+
+
+def test_init_from_may_turn_the_ego_acceleration_off(cache: Path, tmp_path: Path) -> None:
+    """A planner fine-tuned without the acceleration (``--no-ego-acceleration``) starts from
+    one trained with it: the mask is an input, not a parameter; its checkpoint says so."""
+    make_trainer(cache, tmp_path / "base", TRAIN.replace(steps_e2e=0)).run()
+    blind = CONFIG.replace(planner=replace(CONFIG.planner, ego_acceleration=False))
+    tune = TRAIN.replace(
+        steps_perception=0, steps_e2e=1, init_from=str(tmp_path / "base/checkpoints/last.pt")
+    )
+    train_set = CachedDataset(cache, "train", blind.features)
+    Trainer(blind, tune, train_set, tmp_path / "tune", init_distributed("cpu")).run()
+    model, config = load_model(tmp_path / "tune/checkpoints/end_to_end.pt")
+    assert config.planner.ego_acceleration is False
+    status = torch.zeros(2, 8)
+    status[:, 1], status[:, 4] = 1.0, 4.0
+    moving = status.clone()
+    moving[:, 6:] = torch.tensor([2.5, -1.0])
+    with torch.no_grad():
+        assert torch.equal(model.planner.encode_ego(status), model.planner.encode_ego(moving))
+    args = train_cli.parser().parse_args(
+        ["--data", "d", "--split", "s", "--out", "o", "--config", "demo", "--no-ego-acceleration"]
+    )
+    assert train_cli.model_config_from_args(args).planner.ego_acceleration is False
 
 
 def test_checkpoint_errors_name_the_file(tmp_path: Path) -> None:
