@@ -29,6 +29,36 @@ HIDDEN: dict[str, tuple[str, str]] = {
 }
 
 
+#: The pip extra each command needs beyond the service's (``serve``; ``plot`` is the SDK's):
+#: ``make install`` puts all of them into ``.venv``, ``.venv-serve`` has the service alone.
+EXTRAS: dict[str, str] = {
+    "demo": "plot",
+    "forward": "train",
+    "world": "world",
+    "cache": "train",
+    "train": "train",
+    "dagger": "train",
+    "export": "train",
+    "eval": "train",
+    "sim": "train",
+}
+FIRST_PARTY = ("artemis", "artemis_client")
+
+
+def missing_dependency(name: str, exc: ModuleNotFoundError) -> str:
+    """One line naming the missing module, the extra that has it and how to install it."""
+    extra = EXTRAS.get(name, "serve")
+    if extra == "plot":
+        package, how = "artemis-client[plot]", "`make demo` adds it to .venv-serve"
+    else:
+        package = f"artemis-planner[{extra}]"
+        how = "`make install` sets up .venv with it (then run .venv/bin/artemis)"
+    return (
+        f"artemis {name}: this environment lacks {exc.name!r}, part of the {package!r} extra: "
+        f"{how}, or pip install '{package}'"
+    )
+
+
 def _usage() -> str:
     lines = ["usage: artemis COMMAND [ARGS...]", "", "commands:"]
     lines += [f"  {name:<8} {help_}" for name, (_, help_) in COMMANDS.items()]
@@ -49,10 +79,12 @@ def main(argv: list[str] | None = None) -> int:
     module_name, func_name = {**COMMANDS, **HIDDEN}[name][0].split(":")
     try:
         module = importlib.import_module(module_name)
+        return int(getattr(module, func_name)(rest) or 0)
     except ModuleNotFoundError as exc:
-        print(f"artemis {name}: not available ({exc}); install the extra it needs", file=sys.stderr)
+        if (exc.name or "").partition(".")[0] in FIRST_PARTY:
+            raise  # a broken install of this package, not a missing extra
+        print(missing_dependency(name, exc), file=sys.stderr)
         return 2
-    return int(getattr(module, func_name)(rest) or 0)
 
 
 if __name__ == "__main__":

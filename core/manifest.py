@@ -420,6 +420,11 @@ def load_bundle_manifest(bundle_dir: str | Path, verify: bool = True) -> Manifes
     graph whose checksum does not match.
     """
     bundle = Path(bundle_dir)
+    if bundle.exists() and not bundle.is_dir():
+        raise BundleError(
+            f"{str(bundle)!r} is a file: a bundle is a folder with {MANIFEST_FILE} and its graphs "
+            "(artemis export writes one)"
+        )
     if not bundle.is_dir():
         raise BundleError(f"bundle directory {str(bundle)!r} does not exist")
     manifest_path = bundle / MANIFEST_FILE

@@ -77,7 +77,7 @@ done
   --out "$WORK/scores.json"
 
 step "5/5 export -> $BUNDLE (the figures above go into its manifest)"
-"$BIN/artemis" export --checkpoint "$RUN/checkpoints/end_to_end.pt" --out "$BUNDLE" \
+"$BIN/artemis" export --checkpoint "$RUN/checkpoints/end_to_end.pt" --out "$BUNDLE" --execution perception=cpu/fp32 \
   --name artemis-demo --data "synthetic: trained on $TRAINED_ON, val seed $VAL_SEED ($VAL_SCENES logs), scores on the held-out test split seed $TEST_SEED ($TEST_SCENES logs); $STEPS_PERCEPTION + $STEPS_E2E steps at batch $BATCH_SIZE, seed $SEED, acceleration dropout $ACCELERATION_DROPOUT" \
   --scores "$WORK/scores.json" --force
 "$BIN/artemis" eval --bundle "$BUNDLE" --data "$DATA" --split test --out "$EVAL/bundle" \

@@ -10,9 +10,11 @@ and exit 0.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib.util
 import logging
 import signal
+import socket
 import sys
 
 from artemis.core.manifest import BundleError
@@ -39,6 +41,34 @@ def http_parser() -> str:
 
 def _after_graceful_shutdown(signum: int, frame: object) -> None:
     """The signal was already handled by uvicorn's graceful shutdown: nothing left to do."""
+
+
+def bind_listener(host: str, port: int) -> socket.socket:
+    """The server's listening socket, bound before any onnxruntime session exists: a port that
+    is taken ends start-up with one line instead of a bind error after warm-up (whose pool
+    threads then abort the interpreter). uvicorn listens on it as given."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
+def listen_error(host: str, port: int, exc: OSError) -> str:
+    """One line naming the address, what went wrong and what to do."""
+    reason = (exc.strerror or str(exc)).lower()
+    hint = {
+        errno.EADDRINUSE: "another process serves there: stop it, or pick another port with "
+        "--port N (ARTEMIS_PORT=N; PORT=N make serve) and point the client at it "
+        "(--url or ARTEMIS_URL)",
+        errno.EADDRNOTAVAIL: "this machine has no such address: use 127.0.0.1 or 0.0.0.0",
+        errno.EACCES: "ports below 1024 need privileges: pick a port above 1024",
+    }.get(exc.errno or 0, "check --host and --port")
+    return f"cannot listen on {host}:{port}: {reason}; {hint}"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,6 +108,11 @@ def main(argv: list[str] | None = None) -> int:
     except ExecutionError as exc:
         print(f"artemis serve: {exc}", file=sys.stderr)
         return EXIT_BAD_BUNDLE
+    try:
+        listener = bind_listener(settings.host, settings.port)
+    except OSError as exc:
+        print(f"artemis serve: {listen_error(settings.host, settings.port, exc)}", file=sys.stderr)
+        return EXIT_STARTUP_FAILED
     fatal: list[str] = []
     server: uvicorn.Server | None = None
 
@@ -109,8 +144,10 @@ def main(argv: list[str] | None = None) -> int:
     # uvicorn re-raises a caught SIGTERM/SIGINT after its graceful shutdown, under the
     # handlers that were installed before it; these no-ops make that a clean exit 0.
     previous = {sig: signal.signal(sig, _after_graceful_shutdown) for sig in STOP_SIGNALS}
+    host, port = listener.getsockname()[:2]
+    log.info(f"listening on http://{f'[{host}]' if ':' in host else host}:{port}")
     try:
-        server.run()
+        server.run(sockets=[listener])
     except SystemExit:
         pass  # uvicorn's exit when the lifespan start-up failed: reported below
     finally:

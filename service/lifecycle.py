@@ -100,11 +100,15 @@ def _start_admission(state: ServiceState) -> None:
 
 
 def _report_execution(state: ServiceState, bundle: str, intra: int) -> None:
-    """Log every fallback and warning of the runtime once; export the execution metrics."""
+    """Log every fallback and warning of the runtime once; export the execution metrics.
+
+    A group's fallback to CPU fp32 is expected where this machine lacks what the plan needs (a
+    provider package, a bf16 CPU), so it is ``info``; a graph its provider cannot run and a
+    bundle the CPU runs wrong are warnings."""
     runtime = state.runtime
     for group, resolved in runtime.execution.items():
         if resolved.fallback:
-            log.warning(
+            log.info(
                 f"{group} graphs run on {resolved.provider}/{resolved.precision} instead of "
                 f"the bundle's plan: {resolved.fallback}"
             )

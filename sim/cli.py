@@ -180,6 +180,13 @@ def select_scenarios(args: argparse.Namespace) -> list[ClosedLoopScenario]:
         )
     if args.scenarios is None:
         return catalogue
+    if args.scenarios > len(catalogue):
+        print(
+            f"artemis sim: asked for {args.scenarios} scenarios, split {args.split!r} has "
+            f"{len(catalogue)} (at --stride {args.stride}): all {len(catalogue)} are used; "
+            "generate more logs or lower --stride for more",
+            file=sys.stderr,
+        )
     return stratified_draw(catalogue, args.scenarios, args.seed)
 
 
@@ -219,7 +226,7 @@ def check_planner(spec: PlannerSpec, api_key: str | None, timeout_s: float) -> N
             with ArtemisClient(spec.argument, api_key=api_key, timeout_s=timeout_s) as client:
                 client.ready(wait=min(timeout_s, 10.0))
         except Exception as exc:
-            raise PlannerSpecError(f"url:{spec.argument}: not ready ({exc})") from exc
+            raise PlannerSpecError(f"url:{spec.argument}: {exc}") from exc
 
 
 def _finite(value: Any) -> Any:

@@ -134,8 +134,8 @@ def find_infractions(
         events.append(Infraction(t, "collision", xy, f"at-fault collision: {category}"))
     for t in _episode_starts(off):
         events.append(Infraction(t, "off_drivable", _xy(centers[t]), "off the drivable area"))
-    for t, connector in _red_light_ticks(history, center_route):
-        events.append(Infraction(t, "red_light", _xy(centers[t]), f"red light ({connector})"))
+    for t, _connector in _red_light_ticks(history, center_route):
+        events.append(Infraction(t, "red_light", _xy(centers[t]), "red-light run"))
     for t in _episode_starts(against):
         events.append(Infraction(t, "against_traffic", _xy(centers[t]), "against traffic"))
     events.sort(key=lambda e: (e.tick, KINDS.index(e.kind)))

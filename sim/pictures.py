@@ -46,11 +46,20 @@ from artemis.sim.metrics_config import CLSConfig
 from artemis.sim.metrics_map import DRIVABLE_AREA_LAYERS
 from artemis.sim.runner import ROLLOUTS, RUN_JSON
 from artemis.world.navsim.maps import NuPlanMap
-from artemis.world.scoring.states import CENTER, HEADING, X, Y, ego_coords, to_global
+from artemis.world.scoring.states import (
+    CENTER,
+    FRONT_LEFT,
+    FRONT_RIGHT,
+    HEADING,
+    X,
+    Y,
+    ego_coords,
+    to_global,
+)
 
 VIEW_M = 60.0  # width of the window that follows the ego [m]
 VIEW_AHEAD_M = 10.0  # the window's centre ahead of the ego's centre [m]
-FRAME_PX = 480  # animation frames are FRAME_PX x FRAME_PX
+FRAME_PX = 640  # animation frames are FRAME_PX x FRAME_PX
 EVERY = 2  # animation: every EVERY-th tick (and the last)
 PANELS = 5
 PANEL_PX = 320  # filmstrip panels are PANEL_PX x PANEL_PX
@@ -58,7 +67,7 @@ MIN_PANELS, MAX_PANELS = 4, 8
 # A filmstrip's bands [px]: the title and the panels' times; statuses and the legend; gaps.
 FILM_TOP_PX, FILM_BOTTOM_PX, FILM_PAD_PX = 42, 44, 6
 DPI = 100
-HEADER_PX, FOOTER_PX = 30, 44  # an animation frame's title and legend strips
+HEADER_PX, FOOTER_PX = 36, 56  # an animation frame's title and legend strips
 GIF_COLOURS = 96
 SIGNAL_STUB_M = 4.0  # a signal's state is drawn thick over its connector's first metres
 BANNER_S = 1.5  # an infraction's name stays on screen this long [s]
@@ -333,6 +342,7 @@ class _Frame:
         self.ego = Polygon(
             np.zeros((4, 2)), facecolor="white", edgecolor=EGO_EDGE, lw=1.4, zorder=5
         )
+        self.nose = Polygon(np.zeros((3, 2)), facecolor=EGO_EDGE, lw=0, zorder=5.1)
         self.plan = ax.plot([], [], "o-", color=PLAN, ms=2.5, lw=1.8, zorder=4.5)[0]
         self.pending = ax.plot([], [], "--", color=PLAN, lw=1.2, alpha=0.55, zorder=4.4)[0]
         self.marks = {
@@ -341,7 +351,7 @@ class _Frame:
             )[0]
             for kind, (m, c, _) in INFRACTION_STYLE.items()
         }
-        for artist in (self.lights, self.signals, self.agents, self.expert, self.ego):
+        for artist in (self.lights, self.signals, self.agents, self.expert, self.ego, self.nose):
             ax.add_artist(artist) if isinstance(artist, Polygon) else ax.add_collection(artist)
         self.expert.set_visible(scene.show_expert)
         self.banner = ax.text(
@@ -373,6 +383,7 @@ class _Frame:
         self.signals.set_colors(colours)
         self.trail.set_data(*scene.ego[: tick + 1, CENTER].T)
         self.ego.set_xy(scene.ego[tick, :CENTER])
+        self.nose.set_xy(heading_marker(scene.ego[tick]))
         alert = scene.infractions.off_drivable[tick] or scene.infractions.against_traffic[tick]
         self.ego.set_edgecolor(EGO_ALERT if alert else EGO_EDGE)
         self.expert.set_xy(scene.expert[tick, :CENTER])
@@ -392,6 +403,15 @@ class _Frame:
         xlim, ylim = scene.view(tick, height / width)
         self.ax.set_xlim(*xlim)
         self.ax.set_ylim(*ylim)
+
+
+def heading_marker(coords: np.ndarray) -> np.ndarray:
+    """[5, 2] box corners and centre (:func:`ego_coords`' order) -> [3, 2] a triangle from the
+    centre to the middle of the front edge: which way the box faces."""
+    left, right = coords[FRONT_LEFT], coords[FRONT_RIGHT]
+    half_width = (left - right) / 2
+    centre = coords[CENTER]
+    return np.array([(left + right) / 2, centre + 0.6 * half_width, centre - 0.6 * half_width])
 
 
 def _scale_bar(ax, metres: float = 10.0) -> None:
@@ -431,12 +451,13 @@ def animation_ticks(ticks: int, every: int = EVERY) -> list[int]:
 def _check_suffix(out: Path, suffix: str, what: str) -> Path:
     out = Path(out)
     if out.suffix.lower() != suffix:
-        hint = (
-            "; MP4 needs matplotlib's FFMpegWriter and an ffmpeg binary, which the project "
-            "does not depend on"
-            if out.suffix.lower() == ".mp4"
-            else ""
-        )
+        hints = {
+            ".mp4": "; MP4 needs matplotlib's FFMpegWriter and an ffmpeg binary, which the "
+            "project does not depend on",
+            ".png": "; a PNG is the filmstrip (add --filmstrip)",
+            ".gif": "; a GIF is the animation (leave out --filmstrip)",
+        }
+        hint = hints.get(out.suffix.lower(), "")
         raise PictureError(f"{out}: {what} is written as {suffix}{hint}")
     out.parent.mkdir(parents=True, exist_ok=True)
     return out
@@ -452,10 +473,10 @@ def _animation_strips(scene: RolloutScene, width: int) -> tuple[np.ndarray, np.n
     of a frame's drawing time."""
     header, footer = _figure(width, HEADER_PX), _figure(width, FOOTER_PX)
     try:
-        header.text(0.5, 0.93, scene.title(), ha="center", va="top", fontsize=7.5)
+        header.text(0.5, 0.93, scene.title(), ha="center", va="top", fontsize=9)
         footer.legend(
-            handles=scene.legend_handles(), loc="center", ncol=6, fontsize=6, frameon=False,
-            handlelength=1.4, columnspacing=0.9, handletextpad=0.4,
+            handles=scene.legend_handles(), loc="center", ncol=6, fontsize=8, frameon=False,
+            handlelength=1.6, columnspacing=1.2, handletextpad=0.5,
         )  # fmt: skip
         return _pixels(header), _pixels(footer)
     finally:

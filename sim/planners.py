@@ -20,6 +20,7 @@ ego frame, 0.5 s apart. :func:`parse_planner_spec` checks a spec before anything
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,7 @@ from artemis.world.scoring.states import HEADING, X, Y, to_local
 KINEMATIC = ("constant-velocity", "constant-turn-rate")
 SIMPLE = ("expert", "log-replay", *KINEMATIC, "pdm-closed")
 PREFIXED = ("ego-mlp", "bundle", "checkpoint", "url")
+PATH_KINDS = ("bundle", "checkpoint")
 
 
 class PlannerSpecError(ValueError):
@@ -69,6 +71,19 @@ class PlannerSpec:
     def text(self) -> str:
         return f"{self.kind}:{self.argument}" if self.argument else self.kind
 
+    def same_as(self, text: str) -> bool:
+        """Whether ``text`` (a spec as a run folder recorded it) names this planner: a bundle
+        or checkpoint by the file it resolves to, so a relative and an absolute path agree."""
+        try:
+            other = parse_planner_spec(text) if text != self.text else self
+        except PlannerSpecError:
+            return False
+        if other.kind != self.kind:
+            return False
+        if self.kind in PATH_KINDS:
+            return Path(other.argument).resolve() == Path(self.argument).resolve()
+        return other.argument == self.argument
+
 
 def parse_planner_spec(text: str) -> PlannerSpec:
     """Refuse an unknown planner, a missing bundle or checkpoint, or a malformed URL."""
@@ -86,6 +101,11 @@ def parse_planner_spec(text: str) -> PlannerSpec:
         return PlannerSpec(kind, argument)
     if not argument:
         raise PlannerSpecError(f"planner {kind!r} needs an argument: {kind}:...")
+    if kind in PATH_KINDS:
+        argument = os.path.normpath(argument)  # ./bundles/x/ and bundles/x name one planner
+    if kind == "bundle" and not Path(argument).is_dir():
+        what = "is a file, not a bundle folder" if Path(argument).exists() else "no such folder"
+        raise PlannerSpecError(f"bundle:{argument}: {what}")
     if kind == "bundle" and not (Path(argument) / "manifest.json").is_file():
         raise PlannerSpecError(f"bundle:{argument}: no manifest.json in that folder")
     if kind == "checkpoint" and not Path(argument).is_file():

@@ -82,6 +82,8 @@ def prepare_run(
     path = out / RUN_JSON
     if path.exists():
         previous = json.loads(path.read_text())
+        if spec.planner.same_as(str(previous.get("planner"))):
+            previous["planner"] = description["planner"]
         if previous != description:
             changed = sorted(k for k in description if previous.get(k) != description[k])
             raise RunFolderError(

@@ -33,6 +33,8 @@ EVENTS: tuple[str, ...] = (
 )
 #: Frames a token's labels look ahead: navtest's 8 future poses at 2 Hz (4 s).
 FUTURE_FRAMES = 8
+#: Frames a closed-loop rollout drives from its start: nuPlan's 15 s at 2 Hz.
+CLOSED_LOOP_HORIZON_FRAMES = 30
 
 
 class ScenarioError(ValueError):
@@ -41,20 +43,26 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class ScenarioLabel:
-    """One log's scenario: layout, manoeuvre, and the frame indices of every event."""
+    """One log's scenario: layout, manoeuvre, and the frame indices of every event.
+
+    ``start_manoeuvres`` (frame index → manoeuvre) labels a closed-loop start by the stretch a
+    rollout from that frame drives (:data:`CLOSED_LOOP_HORIZON_FRAMES`), which runs past the
+    log's end and so can hold a junction the log's own ``manoeuvre`` never reaches (or start
+    after the one it turns at). Sidecars written before it have none: their starts take the
+    log's manoeuvre."""
 
     log_name: str
     layout: str
     manoeuvre: str
     events: dict[str, list[int]] = field(default_factory=dict)
+    start_manoeuvres: dict[int, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.layout not in LAYOUTS:
             raise ScenarioError(f"{self.log_name}: layout {self.layout!r} not in {LAYOUTS}")
-        if self.manoeuvre not in MANOEUVRES:
-            raise ScenarioError(
-                f"{self.log_name}: manoeuvre {self.manoeuvre!r} not in {MANOEUVRES}"
-            )
+        for manoeuvre in (self.manoeuvre, *self.start_manoeuvres.values()):
+            if manoeuvre not in MANOEUVRES:
+                raise ScenarioError(f"{self.log_name}: manoeuvre {manoeuvre!r} not in {MANOEUVRES}")
         unknown = sorted(set(self.events) - set(EVENTS))
         if unknown:
             raise ScenarioError(f"{self.log_name}: unknown events {unknown}; known {EVENTS}")
@@ -94,6 +102,7 @@ def read_scenario(path: Path) -> ScenarioLabel:
             data["layout"],
             data["manoeuvre"],
             {e: [int(k) for k in v] for e, v in data["events"].items()},
+            {int(k): str(v) for k, v in data.get("start_manoeuvres", {}).items()},
         )
     except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError) as exc:
         raise ScenarioError(f"{path}: not a scenario label ({type(exc).__name__}: {exc})") from exc
@@ -191,7 +200,7 @@ def closed_loop_scenarios(
     labels: Mapping[str, ScenarioLabel],
     frame_tokens: Mapping[str, Sequence[str]],
     stride: int = 10,
-    horizon_frames: int = 30,
+    horizon_frames: int = CLOSED_LOOP_HORIZON_FRAMES,
     locations: Mapping[str, str] | None = None,
 ) -> list[ClosedLoopScenario]:
     """Every start of every labelled log: frames ``HISTORY_FRAMES``, ``+stride``, ... that keep
@@ -211,7 +220,7 @@ def closed_loop_scenarios(
                     start,
                     tokens[start],
                     label.layout,
-                    label.manoeuvre,
+                    label.start_manoeuvres.get(start, label.manoeuvre),
                     events,
                     (locations or {}).get(log_name, ""),
                 )
@@ -266,7 +275,7 @@ def stratified_draw(
 
 
 def list_closed_loop(
-    data_root: Path, split: str, stride: int = 10, horizon_frames: int = 30
+    data_root: Path, split: str, stride: int = 10, horizon_frames: int = CLOSED_LOOP_HORIZON_FRAMES
 ) -> list[ClosedLoopScenario]:
     """The closed-loop starts of a split's labelled logs (:func:`closed_loop_scenarios`); a
     split without sidecars has none."""

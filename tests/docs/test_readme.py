@@ -8,17 +8,20 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "e2e"))
 
-from service_server import ServerProcess  # noqa: E402
+from service_server import ServerProcess, free_port  # noqa: E402
 
 from artemis.cli import COMMANDS  # noqa: E402
 
@@ -89,6 +92,65 @@ def test_python_blocks_run_against_a_real_server(server: ServerProcess) -> None:
         )
         assert result.returncode == 0, f"{block}\n--- stderr:\n{result.stderr[-3000:]}"
         assert "[[" in result.stdout and len(result.stdout.splitlines()) >= 3, result.stdout
+
+
+def test_the_first_command_logs_no_warning(tmp_path: Path) -> None:
+    """``make serve``'s server (``artemis serve`` with its defaults, the shipped bundle, no
+    thread settings) starts, warms up and stops without one warning or error in its log."""
+    (serve,) = re.findall(r"^serve:.*\n\t(.*)$", (ROOT / "Makefile").read_text(), flags=re.M)
+    assert serve.startswith("$(SERVE_BIN)/artemis serve --host $(HOST) --port $(PORT)"), serve
+    command = [sys.executable, "-m", "artemis.cli", "serve", "--host", "127.0.0.1"]
+    command += ["--port", str(free_port())]
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ARTEMIS_", "OMP_"))}
+    log_path = tmp_path / "serve.log"
+    with open(log_path, "wb") as log:
+        process = subprocess.Popen(
+            command,
+            cwd=ROOT,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            deadline = time.monotonic() + 120
+            while '"message": "ready"' not in log_path.read_text():
+                assert process.poll() is None and time.monotonic() < deadline, log_path.read_text()
+                time.sleep(0.1)
+        finally:
+            process.send_signal(signal.SIGTERM)
+            assert process.wait(60) == 0, log_path.read_text()
+    records = [json.loads(line) for line in log_path.read_text().splitlines()]
+    loud = [r for r in records if r["level"] not in ("debug", "info")]
+    assert not loud, loud
+
+
+def test_sdk_example_plans_what_the_cli_plans(server: ServerProcess, tmp_path: Path) -> None:
+    """The README's SDK block hard-codes the example scene's ego state: its plan must be the
+    one ``artemis-client plan --folder examples/scene`` gets, within 1e-4 m."""
+    (block,) = [b for b in code_blocks("python") if "PlanRequestBuilder()" in b]
+    dump = "\nimport json\nprint('PLAN', json.dumps(plan.trajectory_array().tolist()))\n"
+    sdk = subprocess.run(
+        [sys.executable, "-c", block.replace(README_URL, server.url) + dump],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert sdk.returncode == 0, sdk.stderr[-3000:]
+    (line,) = [x for x in sdk.stdout.splitlines() if x.startswith("PLAN ")]
+    by_sdk = np.array(json.loads(line.removeprefix("PLAN ")))
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    cli = run_shell(
+        f"{RUN_AS_WRITTEN[0].removesuffix(' --plot plan.png')} --json", tmp_path, server
+    )
+    assert cli.returncode == 0, cli.stderr[-3000:]
+    by_cli = np.array(
+        [[p["x"], p["y"], p["heading"]] for p in json.loads(cli.stdout)["trajectory"]]
+    )
+    assert by_sdk.shape == by_cli.shape == (8, 3)
+    assert np.abs(by_sdk[:, :2] - by_cli[:, :2]).max() < 1e-4, (by_sdk, by_cli)
+    detections = [x for x in sdk.stdout.splitlines() if x.startswith("[AgentOut(") or x == "[]"]
+    assert detections and detections[0] != "[]", "the README's last line prints no vehicle"
 
 
 def test_try_it_commands_run_as_written(server: ServerProcess, tmp_path: Path) -> None:

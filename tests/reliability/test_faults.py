@@ -174,6 +174,7 @@ def terminate_under_load(
         server.wait_ready()
         results: list[httpx.Response | Exception] = []
         threads = [fire(server.url, body, results) for _ in range(requests)]
+
         # SIGTERM only once every request is admitted: a connection still being opened when the
         # listener closes is refused by the kernel, which is not the server losing a request.
         def loaded() -> bool:

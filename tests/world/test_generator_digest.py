@@ -15,6 +15,9 @@ kernels round the last bit differently from one CPU to another (an AVX-512 machi
 pickle bytes than the AVX2 one the digests were first computed on, from the same code and
 lock, while every JPEG, PCD and map it rendered from those poses was byte-identical). A real
 change to the generator moves far more than 1e-6.
+
+The scenario sidecars' digest moved once on purpose: they gained each closed-loop start's own
+manoeuvre (``start_manoeuvres``); every other file kind stayed identical.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from artemis.world.synthetic.generate import generate_split
 DIGESTS = {
     ".gpkg": "76e1ac0088adbe126b2e2545b762d6046e90c00a1b4603327d3efa606fbe6449",
     ".jpg": "ac7d608ba13b3d865798bb84dec163aeb6327e427990ebdfd6f8b61504f24afe",
-    ".json": "86901070a2d802506fbb29ab580c7673edebac678d2c418dcf6e6455fe6c76df",
+    ".json": "cc2925efbfcfb658aadfca4e1e75efcaef323bb87bb2229541af28011bf5b5f8",
     ".pcd": "befb9c2af66d7f48940054f8d35ff8512c5b1a3bb1eea77b986daa9e2c770ccc",
     ".pkl": "529fd3d4da5fcc1e72cb5fac441b7f0b912d08c2b385b62c5c9d8e11eda61a1f",
 }

@@ -130,6 +130,54 @@ def test_labels_agree_with_the_simulation() -> None:
     assert len(seen) >= 3, seen
 
 
+def test_a_closed_loop_start_is_labelled_by_the_turn_its_rollout_drives(tmp_path: Path) -> None:
+    """A start's manoeuvre is the heading change of the path over the 15 s it drives (the
+    junction layouts' roads are straight, so all of it is the junction's), whether the log's
+    own label saw that junction or not; the sidecar keeps it and the catalogue uses it."""
+    from artemis.world.scenarios import closed_loop_scenarios
+    from artemis.world.synthetic import polylines as geo
+    from artemis.world.synthetic.scenario_labels import start_stretches
+
+    checked = 0
+    for index in range(LOGS):
+        sim = _simulated(index)
+        if sim.net.layout not in ("cross", "t_junction"):
+            continue
+        label = label_log(sim, f"log{index}")
+        assert set(label.start_manoeuvres) == set(range(len(sim.keyframes)))
+        s_tab = geo.arc_length(sim.plan.path)
+        headings = np.unwrap(geo.headings(sim.plan.path))
+        for k, (s_lo, s_hi) in start_stretches(sim).items():
+            inside = np.flatnonzero((s_tab >= s_lo) & (s_tab <= s_hi))
+            turn = np.degrees(headings[inside[-1]] - headings[inside[0]])
+            if abs(abs(turn) - 45.0) < 10.0:
+                continue  # a start inside the junction: the turn is half done
+            expected = "left" if turn > 45 else "right" if turn < -45 else "straight"
+            got = label.start_manoeuvres[k]
+            assert got == expected or (expected == "straight" and got == "lane_change"), (
+                index, k, turn, got,
+            )  # fmt: skip
+            checked += 1
+    assert checked > 20
+    back = read_scenario(write_scenario(tmp_path, "s", label))
+    assert back.start_manoeuvres == label.start_manoeuvres
+    tokens = {label.log_name: [f"t{k}" for k in range(len(sim.keyframes))]}
+    starts = closed_loop_scenarios({label.log_name: back}, tokens, stride=1)
+    assert [s.manoeuvre for s in starts] == [back.start_manoeuvres[s.start_frame] for s in starts]
+
+
+def test_a_sidecar_without_start_labels_gives_its_starts_the_logs(tmp_path: Path) -> None:
+    from artemis.world.scenarios import closed_loop_scenarios
+
+    path = write_scenario(tmp_path, "s", ScenarioLabel("log-a", "cross", "left"))
+    data = json.loads(path.read_text())
+    del data["start_manoeuvres"]  # as written before per-start labels
+    path.write_text(json.dumps(data))
+    label = read_scenario(path)
+    starts = closed_loop_scenarios({"log-a": label}, {"log-a": [f"t{k}" for k in range(30)]})
+    assert starts and {s.manoeuvre for s in starts} == {"left"}
+
+
 def test_eval_by_scenario_breaks_every_score_down(split: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "eval"
     args = [

@@ -24,7 +24,7 @@ import numpy as np
 from shapely.geometry import LineString, Point
 from shapely.ops import substring
 
-from artemis.world.scenarios import ScenarioLabel
+from artemis.world.scenarios import CLOSED_LOOP_HORIZON_FRAMES, ScenarioLabel
 from artemis.world.synthetic import polylines as geo
 from artemis.world.synthetic.roads import STOP_YIELD
 from artemis.world.synthetic.simulate import Keyframe, SimResult
@@ -182,9 +182,29 @@ def events(sim: SimResult) -> dict[str, list[int]]:
     return found
 
 
+def start_stretches(
+    sim: SimResult, horizon_frames: int = CLOSED_LOOP_HORIZON_FRAMES
+) -> dict[int, tuple[float, float]]:
+    """Frame index → the stretch of path ``(s_lo, s_hi)`` a closed-loop rollout from that frame
+    drives in ``horizon_frames``: the log's own progress, then its last speed held past its
+    end (the live world drives on along the route)."""
+    ego_s = np.array([kf.ego_s for kf in sim.keyframes])
+    last = len(ego_s) - 1
+    dt = float(sim.keyframes[1].t - sim.keyframes[0].t) if last > 0 else 0.5
+    out = {}
+    for k in range(len(ego_s)):
+        end = min(k + horizon_frames, last)
+        beyond = (k + horizon_frames - end) * dt * sim.keyframes[-1].speed
+        out[k] = (float(ego_s[k]), float(ego_s[end]) + beyond)
+    return out
+
+
 def label_log(sim: SimResult, log_name: str) -> ScenarioLabel:
     """The scenario of a simulated log (the manoeuvre over the stretch its keyframes drive,
-    plus the 4 s after the last one)."""
+    plus the 4 s after the last one), and each frame's manoeuvre as a closed-loop start."""
     ego_s = [kf.ego_s for kf in sim.keyframes]
     s_hi = ego_s[-1] + 4.0 * sim.keyframes[-1].speed
-    return ScenarioLabel(log_name, sim.net.layout, manoeuvre(sim, ego_s[0], s_hi), events(sim))
+    starts = {k: manoeuvre(sim, lo, hi) for k, (lo, hi) in start_stretches(sim).items()}
+    return ScenarioLabel(
+        log_name, sim.net.layout, manoeuvre(sim, ego_s[0], s_hi), events(sim), starts
+    )

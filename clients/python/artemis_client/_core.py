@@ -114,7 +114,22 @@ def check_response(response: httpx.Response) -> Any:
     )
 
 
+def not_ready(last: Exception, wait_s: float) -> ArtemisError:
+    """Why ``ready(wait=...)`` gave up: nothing listening at the URL, or a service that
+    answered but never became ready."""
+    if isinstance(last, httpx.TransportError) and not isinstance(last, httpx.TimeoutException):
+        return transport_error(last)
+    return TimeoutError(f"service not ready after {wait_s:.1f} s (last answer: {last})")
+
+
 def transport_error(exc: httpx.HTTPError) -> ArtemisError:
+    """The typed error of a transport failure, naming the URL it tried."""
+    try:
+        url = str(exc.request.url)
+    except RuntimeError:  # an httpx error raised without its request
+        url = "its URL"
     if isinstance(exc, httpx.TimeoutException):
-        return TimeoutError(f"timed out: {exc}")
-    return ConnectionFailedError(f"cannot reach the service: {exc}")
+        return TimeoutError(f"timed out calling {url}: {exc}")
+    return ConnectionFailedError(
+        f"cannot reach the service at {url}: {exc} (is `artemis serve` running there?)"
+    )

@@ -28,27 +28,50 @@ from artemis_client.builders import (
     request_from_scene,
 )
 from artemis_client.client import ArtemisClient
-from artemis_client.errors import ArtemisError
+from artemis_client.errors import ArtemisError, ConnectionFailedError
 
+ACTIONS = ("plan", "experts", "model", "health")
+DEFAULT_URL = "http://127.0.0.1:8000"
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a writer whose reader left
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(action: str | None = None) -> argparse.ArgumentParser:
+    """The whole CLI's parser, or with ``action`` that action's own (for its usage line)."""
     parser = argparse.ArgumentParser(
         prog="artemis-client",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="action", required=True)
-    for name in ("plan", "experts", "model", "health"):
+    for name in ACTIONS:
         p = sub.add_parser(name)
-        p.add_argument("--url", default=os.environ.get("ARTEMIS_URL", "http://127.0.0.1:8000"))
-        p.add_argument("--api-key", default=os.environ.get("ARTEMIS_API_KEY"))
+        p.add_argument(
+            "--url",
+            default=os.environ.get("ARTEMIS_URL", DEFAULT_URL),
+            help=f"the service's address (default: $ARTEMIS_URL, else {DEFAULT_URL})",
+        )
+        p.add_argument(
+            "--api-key",
+            default=os.environ.get("ARTEMIS_API_KEY"),
+            help="sent as a bearer token (default: $ARTEMIS_API_KEY)",
+        )
         p.add_argument("--timeout", type=float, default=60.0, help="total timeout per request (s)")
         p.add_argument("--retries", type=int, default=3)
         if name == "plan":
             _plan_arguments(p)
+        if name == action:
+            return p
     return parser
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    """The arguments; a flag the action does not know gets the action's usage, not the
+    top level's (argparse hands unknown flags of a sub-command to the top parser)."""
+    parser = _parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        _parser(action=args.action).error(f"unrecognized arguments: {' '.join(unknown)}")
+    return args
 
 
 def _plan_arguments(p: argparse.ArgumentParser) -> None:
@@ -138,7 +161,7 @@ PLOT_EXTRA_MISSING = (
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = _parse(argv)
     if getattr(args, "plot", None) and importlib.util.find_spec("matplotlib") is None:
         print(PLOT_EXTRA_MISSING, file=sys.stderr)
         return 2
@@ -160,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 result = client.health().model_dump(mode="json")
     except (ArtemisError, ValueError, FileNotFoundError, TokenNotFoundError) as exc:
-        print(f"artemis-client: {exc}", file=sys.stderr)
+        hint = " Point the client elsewhere with --url or ARTEMIS_URL."
+        unreachable = isinstance(exc, ConnectionFailedError)
+        print(f"artemis-client: {exc}{hint if unreachable else ''}", file=sys.stderr)
         return 1
     if text is not None and not args.json:
         return _write(text)

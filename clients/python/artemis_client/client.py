@@ -8,10 +8,16 @@ from typing import Any
 
 import httpx
 
-from artemis_client._core import ClientSettings, Retries, RetryPolicy, check_response
+from artemis_client._core import (
+    ClientSettings,
+    Retries,
+    RetryPolicy,
+    check_response,
+    not_ready,
+)
 from artemis_client.binary import binary_plan_body
 from artemis_client.builders import PlanRequestBuilder
-from artemis_client.errors import ArtemisError, TimeoutError
+from artemis_client.errors import ArtemisError
 from artemis_client.models import ExpertsResponse, HealthResponse, PlanRequest, PlanResponse
 
 PlanInput = PlanRequest | PlanRequestBuilder | dict[str, Any]
@@ -111,16 +117,18 @@ class ArtemisClient(_Base):
         return HealthResponse.model_validate(self._request("GET", "/healthz"))
 
     def ready(self, wait: float = 0.0, poll_s: float = 0.2) -> bool:
-        """Whether ``/readyz`` answers 200; with ``wait`` > 0, poll until ready or raise."""
+        """Whether ``/readyz`` answers 200; with ``wait`` > 0, poll until ready or raise:
+        :class:`ConnectionFailedError` naming the URL where nothing answered at all,
+        :class:`TimeoutError` where the service answered but never became ready."""
         deadline = time.monotonic() + wait
         while True:
             try:
                 check_response(self._http.get("/readyz"))
                 return True
-            except (ArtemisError, httpx.HTTPError):
+            except (ArtemisError, httpx.HTTPError) as exc:
                 if time.monotonic() >= deadline:
                     if wait > 0:
-                        raise TimeoutError(f"service not ready after {wait:.1f} s") from None
+                        raise not_ready(exc, wait) from None
                     return False
             time.sleep(poll_s)
 
@@ -180,9 +188,9 @@ class AsyncArtemisClient(_Base):
             try:
                 check_response(await self._http.get("/readyz"))
                 return True
-            except (ArtemisError, httpx.HTTPError):
+            except (ArtemisError, httpx.HTTPError) as exc:
                 if loop.time() >= deadline:
                     if wait > 0:
-                        raise TimeoutError(f"service not ready after {wait:.1f} s") from None
+                        raise not_ready(exc, wait) from None
                     return False
             await asyncio.sleep(poll_s)

@@ -100,6 +100,13 @@ class BevSemanticOut(_Model):
         return (-self.y_range_m[1], -self.y_range_m[0], self.x_range_m[0], self.x_range_m[1])
 
 
+#: The score from which a detection query counts as a vehicle seen, in the summary, the plot
+#: and :meth:`PerceptionOut.detections`. Transfuser uses 0.5 for its agent labels; the demo
+#: bundle's small agent head is less confident (the example scene's two vehicles score 0.38
+#: and 0.46), so the SDK shows what scores 0.25 and labels each box with its score.
+DETECTION_SCORE = 0.25
+
+
 class AgentOut(_Model):
     x: float
     y: float
@@ -113,8 +120,8 @@ class PerceptionOut(_Model):
     bev_semantic: BevSemanticOut
     agents: list[AgentOut]
 
-    def detections(self, min_score: float = 0.5) -> list[AgentOut]:
-        """The agents scored at least ``min_score``."""
+    def detections(self, min_score: float = DETECTION_SCORE) -> list[AgentOut]:
+        """The agents scored at least ``min_score`` (default :data:`DETECTION_SCORE`)."""
         return [a for a in self.agents if a.score >= min_score]
 
 

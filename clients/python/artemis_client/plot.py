@@ -12,7 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from artemis_client.builders import CAMERAS
-from artemis_client.models import PerceptionOut, PlanRequest, PlanResponse, poses_to_array
+from artemis_client.models import (
+    DETECTION_SCORE,
+    PerceptionOut,
+    PlanRequest,
+    PlanResponse,
+    poses_to_array,
+)
 
 PLAN_COLOUR = "#d62728"
 REFERENCE_COLOUR = "black"
@@ -39,7 +45,7 @@ CLASS_COLOURS = {
     "pedestrian": "#f4a6c8",
 }
 AGENT_COLOUR = "#08519c"
-MIN_AGENT_SCORE = 0.25  # boxes drawn; each is labelled with its score
+CENTRELINE_COLOUR = "#8c8c8c"
 LIDAR_MIN_Z = 0.2
 EGO_BOX = (-1.0, 3.7, 1.9)  # rear, front (m from the rear axle) and width of the ego car
 FIG_SIZE = (15.0, 10.5)
@@ -97,13 +103,48 @@ def _draw_cameras(fig, request: PlanRequest, top: float) -> float:
     return top - height
 
 
+def thin(mask: np.ndarray) -> np.ndarray:
+    """Zhang-Suen thinning of a boolean image to one-pixel-wide lines (its skeleton)."""
+    image = np.pad(mask.astype(bool), 1)
+    while True:
+        changed = False
+        for first in (True, False):
+            # The 8 neighbours clockwise from north: P2..P9 of Zhang and Suen (1984).
+            n = [
+                np.roll(image, shift, axis=(0, 1))[1:-1, 1:-1]
+                for shift in ((1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1))
+            ]
+            count = sum(x.astype(int) for x in n)
+            transitions = sum((~n[i] & n[(i + 1) % 8]).astype(int) for i in range(8))
+            # First pass: not (P2 P4 P6) and not (P4 P6 P8); the second is the same turned
+            # by 180 degrees: not (P6 P8 P2) and not (P8 P2 P4).
+            p2, p4, p6, p8 = (n[0], n[2], n[4], n[6]) if first else (n[4], n[6], n[0], n[2])
+            side = ~(p2 & p4 & p6) & ~(p4 & p6 & p8)
+            core = image[1:-1, 1:-1]
+            remove = core & (count >= 2) & (count <= 6) & (transitions == 1) & side
+            if remove.any():
+                core[remove] = False
+                changed = True
+        if not changed:
+            return image[1:-1, 1:-1]
+
+
 def _draw_perception(ax, perception: PerceptionOut) -> list:
-    """The semantic map under everything and the detected agents; returns legend handles."""
+    """The semantic map under everything and the detected agents; returns legend handles.
+    The centreline class is drawn as the skeleton of its pixels on the road: a line, as the
+    map has it, not the band the network paints."""
     from matplotlib.colors import ListedColormap
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch, Polygon
 
     sem = perception.bev_semantic
     classes = sem.class_map()
+    centreline = sem.classes.index("centerline") if "centerline" in sem.classes else None
+    skeleton = None
+    if centreline is not None and (classes == centreline).any():
+        skeleton = thin(classes == centreline)
+        road = sem.classes.index("road") if "road" in sem.classes else 0
+        classes = np.where(classes == centreline, road, classes)
     colours = ["#ffffff"] + [CLASS_COLOURS.get(n, "#cccccc") for n in sem.classes[1:]]
     ax.imshow(
         classes,
@@ -120,7 +161,16 @@ def _draw_perception(ax, perception: PerceptionOut) -> list:
         for i, name in enumerate(sem.classes)
         if i > 0 and i in present
     ]
-    detections = perception.detections(MIN_AGENT_SCORE)
+    if skeleton is not None:
+        rows, cols = np.nonzero(skeleton)
+        left, right, bottom, top = sem.extent()
+        px = left + (cols + 0.5) * (right - left) / classes.shape[1]
+        py = top - (rows + 0.5) * (top - bottom) / classes.shape[0]
+        ax.scatter(px, py, s=6, marker="s", c=CENTRELINE_COLOUR, linewidths=0, zorder=1)
+        handles.append(
+            Line2D([], [], ls="", marker="s", ms=3, color=CENTRELINE_COLOUR, label="centreline")
+        )
+    detections = perception.detections(DETECTION_SCORE)
     for agent in detections:
         corners = np.column_stack(
             _bev(_box(agent.x, agent.y, agent.heading, agent.length, agent.width))
@@ -148,7 +198,7 @@ def _draw_perception(ax, perception: PerceptionOut) -> list:
         Patch(
             facecolor=AGENT_COLOUR,
             alpha=0.6,
-            label=f"detected vehicles, score ≥ {MIN_AGENT_SCORE} ({len(detections)})",
+            label=f"detected vehicles, score ≥ {DETECTION_SCORE} ({len(detections)})",
         )
     )
     return handles
@@ -271,7 +321,7 @@ def _draw_routing(ax, cax, response: PlanResponse) -> None:
     k = len(response.routing[0].top_k) if response.routing else 0
     ax.set_title(f"router weights per step (framed: the top-{k} experts)")
     bar = ax.figure.colorbar(image, cax=cax)
-    bar.set_label(f"router weight (scale {low:.2f}–{high:.2f})")
+    bar.set_label("router weight")
 
 
 def plot_plan(
@@ -298,8 +348,8 @@ def plot_plan(
     bev = fig.add_axes((0.05, 0.06, 0.5, lower_top - 0.06))
     map_handles = _draw_bev(bev, request, response, reference)
     height = 0.5 * (lower_top - 0.06)
-    routing = fig.add_axes((0.64, lower_top - height, 0.29, height))
-    colour_bar = fig.add_axes((0.945, lower_top - height, 0.012, height))
+    routing = fig.add_axes((0.64, lower_top - height, 0.27, height))
+    colour_bar = fig.add_axes((0.925, lower_top - height, 0.012, height))
     _draw_routing(routing, colour_bar, response)
     legend_top = lower_top - height - 0.075
     fig.legend(

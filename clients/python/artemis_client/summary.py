@@ -6,9 +6,7 @@ import math
 
 import numpy as np
 
-from artemis_client.models import PlanResponse, poses_to_array
-
-DETECTION_SCORE = 0.5
+from artemis_client.models import DETECTION_SCORE, PlanResponse, poses_to_array
 
 
 def summarize(plan: PlanResponse, reference: np.ndarray | None = None) -> str:
