@@ -202,3 +202,19 @@ def test_readme_opens_with_the_two_commands_and_fits_on_a_page() -> None:
     assert size <= MAX_BYTES, f"README.md is {size} bytes: move detail into docs/ (≤ {MAX_BYTES})"
     first = code_blocks("bash")[0]
     assert [re.sub(r"\s+#.*$", "", line) for line in first.splitlines()] == FIRST_COMMANDS, first
+
+
+def test_what_the_readme_and_docs_write_is_ignored_by_git() -> None:
+    """Following the README (and the docs' example commands) leaves ``git status`` clean."""
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    written = ["plan.png", "demo_plan.png", "data/x", "runs/x", "r.gif", "r.png", "scene.png"]
+    written += ["results/paper/x", "bundles/my-bundle/manifest.json", "cache/x"]
+    result = subprocess.run(
+        ["git", "check-ignore", "--no-index", *written],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    ignored = set(result.stdout.split())
+    assert ignored == set(written), sorted(set(written) - ignored)
