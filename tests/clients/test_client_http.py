@@ -234,6 +234,40 @@ def test_errors_are_typed_and_carry_the_request_id(
         client.health()
 
 
+class _WarmingUp(http.server.BaseHTTPRequestHandler):
+    """A service that answers but never gets ready: ``/readyz`` is 503, as during warm-up."""
+
+    def do_GET(self) -> None:
+        content = b'{"status": "warming up"}'
+        self.send_response(503)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(content)))
+        self.end_headers()
+        self.wfile.write(content)
+
+    def log_message(self, *args: object) -> None:
+        return
+
+
+def test_ready_tells_nothing_listening_from_not_ready() -> None:
+    """``ready(wait=...)`` names the URL where nothing answers, and says "not ready" only
+    where a service answered and stayed unready."""
+    nowhere = f"http://127.0.0.1:{free_port()}"
+    with ArtemisClient(nowhere) as client:
+        with pytest.raises(ConnectionFailedError, match=f"cannot reach the service at {nowhere}"):
+            client.ready(wait=0.3)
+        assert client.ready() is False
+    warming = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _WarmingUp)
+    threading.Thread(target=warming.serve_forever, daemon=True).start()
+    try:
+        with ArtemisClient(f"http://127.0.0.1:{warming.server_address[1]}") as client:
+            with pytest.raises(TimeoutError, match=r"service not ready after 0\.3 s"):
+                client.ready(wait=0.3)
+    finally:
+        warming.shutdown()
+        warming.server_close()
+
+
 def test_retries_on_503_until_served(
     server: ServerProcess, scene_dir: Path, max_samples: int
 ) -> None:

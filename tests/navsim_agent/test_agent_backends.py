@@ -165,8 +165,11 @@ def test_service_backend_plans_what_the_bundle_plans(scenes, bundle_backend, ser
 
 
 def test_service_backend_that_cannot_reach_the_service_says_so() -> None:
-    with pytest.raises(TimeoutError, match="not ready after"):
-        ServiceBackend(f"http://127.0.0.1:{free_port()}", ready_wait_s=0.3)
+    from artemis_client.errors import ConnectionFailedError
+
+    url = f"http://127.0.0.1:{free_port()}"
+    with pytest.raises(ConnectionFailedError, match=f"cannot reach the service at {url}/readyz"):
+        ServiceBackend(url, ready_wait_s=0.3)
 
 
 def test_eval_url_scores_the_served_plans(split, server, tmp_path) -> None:
