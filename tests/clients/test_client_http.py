@@ -260,9 +260,12 @@ def test_ready_tells_nothing_listening_from_not_ready() -> None:
     warming = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _WarmingUp)
     threading.Thread(target=warming.serve_forever, daemon=True).start()
     try:
-        with ArtemisClient(f"http://127.0.0.1:{warming.server_address[1]}") as client:
-            with pytest.raises(TimeoutError, match=r"service not ready after 0\.3 s"):
-                client.ready(wait=0.3)
+        url = f"http://127.0.0.1:{warming.server_address[1]}"
+        with (
+            ArtemisClient(url) as client,
+            pytest.raises(TimeoutError, match=r"service not ready after 0\.3 s"),
+        ):
+            client.ready(wait=0.3)
     finally:
         warming.shutdown()
         warming.server_close()

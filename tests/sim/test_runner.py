@@ -104,10 +104,10 @@ def test_a_process_pool_gives_what_one_process_gives(root: Path, tmp_path: Path)
 def test_bad_planners_are_refused_before_anything_runs(root: Path, tmp_path: Path, capsys) -> None:
     for spec, message in (
         ("teleport", "unknown planner"),
-        ("bundle:/nowhere", "no manifest.json"),
+        ("bundle:/nowhere", "no such folder"),
         ("url:ftp://x", "not an http"),
         ("constant-velocity:3", "takes no argument"),
-        (f"url:http://127.0.0.1:{free_port()}", "not ready"),
+        (f"url:http://127.0.0.1:{free_port()}", "cannot reach the service at"),
     ):
         out = tmp_path / spec.replace("/", "_").replace(":", "_")
         code = sim_main(
