@@ -16,7 +16,7 @@ import jsonschema
 import kubernetes_validate
 import yaml
 from kubernetes_validate.utils import schema_contents
-from kustomize_render import load_documents, render
+from kustomize import load_documents, render
 from referencing import Registry, Resource
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -54,7 +54,7 @@ def kustomizations() -> list[Path]:
 
 
 def rendered(directory: Path = BASE) -> list[dict[str, Any]]:
-    """What ``kubectl kustomize directory`` gives (``kustomize_render``)."""
+    """What ``kubectl kustomize directory`` renders (the real kustomize)."""
     return render(directory)
 
 
