@@ -21,27 +21,32 @@ from artemis.sim.runner import read_results
 TRAFFIC_LABELS = {"non_reactive": "CLS-NR", "reactive": "CLS-R"}
 
 
-def scores(run: Path) -> dict[str, dict[str, float]]:
-    """traffic → scenario id → score of the run's successful rollouts."""
-    out: dict[str, dict[str, float]] = {}
+def ok_rows(run: Path) -> dict[str, list[dict[str, Any]]]:
+    """traffic → the run's successful rollout results."""
+    out: dict[str, list[dict[str, Any]]] = {}
     for row in read_results(run):
         if row.get("status") == "ok":
-            out.setdefault(row["traffic"], {})[row["scenario_id"]] = float(row["score"])
+            out.setdefault(row["traffic"], []).append(row)
     return out
 
 
-def off_road_share(run: Path, traffic: str) -> float:
-    rows = [r for r in read_results(run) if r.get("status") == "ok" and r["traffic"] == traffic]
+def scores(rows: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, float]]:
+    """traffic → scenario id → score."""
+    return {t: {r["scenario_id"]: float(r["score"]) for r in rs} for t, rs in rows.items()}
+
+
+def off_road_share(rows: list[dict[str, Any]]) -> float:
     off = [r["metrics"]["drivable_area_compliance"] < 1.0 for r in rows]
     return sum(off) / len(off) if off else float("nan")
 
 
 def compare(baseline: Path, runs: list[Path]) -> dict[str, Any]:
-    base = scores(baseline)
+    base = scores(ok_rows(baseline))
     result: dict[str, Any] = {"baseline": str(baseline), "runs": {}}
     for run in [baseline, *runs]:
         entry = {}
-        for traffic, by_scenario in scores(run).items():
+        rows = ok_rows(run)
+        for traffic, by_scenario in scores(rows).items():
             common = sorted(set(by_scenario) & set(base.get(traffic, {})))
             entry[traffic] = {
                 "mean": bootstrap_mean(list(by_scenario.values())),
@@ -50,7 +55,7 @@ def compare(baseline: Path, runs: list[Path]) -> dict[str, Any]:
                 ),
                 "scenarios": len(by_scenario),
                 "common": len(common),
-                "off_road_share": off_road_share(run, traffic),
+                "off_road_share": off_road_share(rows[traffic]),
             }
         result["runs"][str(run)] = entry
     return result

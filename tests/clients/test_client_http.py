@@ -97,6 +97,14 @@ def test_binary_and_json_bodies_plan_alike(
     ]
 
 
+def _reply_json(handler: http.server.BaseHTTPRequestHandler, status: int, content: bytes) -> None:
+    handler.send_response(status)
+    handler.send_header("Content-Type", "application/json")
+    handler.send_header("Content-Length", str(len(content)))
+    handler.end_headers()
+    handler.wfile.write(content)
+
+
 class _JsonOnlyProxy(http.server.BaseHTTPRequestHandler):
     """In front of the real server, what a server from before the binary body does: 415
     for ``application/octet-stream``, everything else forwarded."""
@@ -127,11 +135,7 @@ class _JsonOnlyProxy(http.server.BaseHTTPRequestHandler):
                 timeout=60,
             )
             status, content = response.status_code, response.content
-        self.send_response(status)
-        self.send_header("Content-Type", "application/json")
-        self.send_header("Content-Length", str(len(content)))
-        self.end_headers()
-        self.wfile.write(content)
+        _reply_json(self, status, content)
 
     def log_message(self, *args: object) -> None:
         return
@@ -238,12 +242,7 @@ class _WarmingUp(http.server.BaseHTTPRequestHandler):
     """A service that answers but never gets ready: ``/readyz`` is 503, as during warm-up."""
 
     def do_GET(self) -> None:
-        content = b'{"status": "warming up"}'
-        self.send_response(503)
-        self.send_header("Content-Type", "application/json")
-        self.send_header("Content-Length", str(len(content)))
-        self.end_headers()
-        self.wfile.write(content)
+        _reply_json(self, 503, b'{"status": "warming up"}')
 
     def log_message(self, *args: object) -> None:
         return

@@ -26,9 +26,14 @@ def kustomize_command(directory: Path) -> list[str]:
     pytest.skip(MISSING)
 
 
+def documents(text: str) -> list[dict[str, Any]]:
+    """The non-empty YAML documents of a stream."""
+    return [doc for doc in yaml.safe_load_all(text) if doc]
+
+
 def load_documents(path: Path) -> list[dict[str, Any]]:
     """The non-empty YAML documents of a file."""
-    return [doc for doc in yaml.safe_load_all(path.read_text()) if doc]
+    return documents(path.read_text())
 
 
 def render(directory: Path) -> list[dict[str, Any]]:
@@ -38,4 +43,4 @@ def render(directory: Path) -> list[dict[str, Any]]:
     )
     if result.returncode != 0:
         raise AssertionError(f"kustomize {directory} failed:\n{result.stderr}")
-    return [doc for doc in yaml.safe_load_all(result.stdout) if doc]
+    return documents(result.stdout)

@@ -22,15 +22,21 @@ DEMO = ROOT / "bundles" / "artemis-demo"
 NOTHING_LISTENS = "http://127.0.0.1:9"  # the discard port: connection refused on a test host
 
 
-def run(*argv: str, env: dict[str, str] | None = None, cwd: Path = ROOT):
-    result = subprocess.run(
+def invoke(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """``argv[0]`` of this environment's entry points, run from the repository root."""
+    return subprocess.run(
         [str(BIN / argv[0]), *argv[1:]],
-        cwd=cwd,
+        cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=600,
         env={**os.environ, **(env or {})},
     )
+
+
+def run(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """A command that must be refused: an ordinary error code, no traceback, no abort."""
+    result = invoke(*argv, env=env)
     assert result.returncode in (1, 2), (result.returncode, result.stdout, result.stderr)
     assert "Traceback" not in result.stderr and "terminate called" not in result.stderr, (
         result.stderr
@@ -66,9 +72,7 @@ def test_an_unreachable_service_names_the_url_and_how_to_change_it() -> None:
     result = run("artemis-client", "health", "--url", NOTHING_LISTENS, "--retries", "0")
     assert f"cannot reach the service at {NOTHING_LISTENS}/healthz" in result.stderr
     assert "--url or ARTEMIS_URL" in result.stderr
-    shown = subprocess.run(
-        [str(BIN / "artemis-client"), "plan", "--help"], capture_output=True, text=True
-    ).stdout
+    shown = invoke("artemis-client", "plan", "--help").stdout
     assert "$ARTEMIS_URL" in " ".join(shown.split()), shown
     readme = (ROOT / "README.md").read_text()
     assert "ARTEMIS_URL" in readme and "--url" in readme
@@ -130,17 +134,10 @@ def test_a_wrong_planner_says_what_is_wrong(
 
 
 def sim_run(split: Path, out: Path, planner: str) -> subprocess.CompletedProcess[str]:
-    done = subprocess.run(
-        [
-            *(str(BIN / "artemis"), "sim", "run", "--planner", planner, "--data", str(split)),
-            *("--split", "two", "--out", str(out), "--scenarios", "1"),
-            *("--traffic", "non_reactive", "--no-progress"),
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    done = invoke(
+        "artemis", "sim", "run", "--planner", planner, "--data", str(split), "--split", "two",
+        "--out", str(out), "--scenarios", "1", "--traffic", "non_reactive", "--no-progress",
+    )  # fmt: skip
     assert done.returncode == 0, done.stderr
     return done
 
@@ -163,15 +160,10 @@ def test_one_bundle_spelt_two_ways_resumes_one_run(small_split: Path, demo_run: 
 
 
 def test_asking_for_more_scenarios_than_a_split_has_says_so(small_split: Path) -> None:
-    listed = subprocess.run(
-        [
-            *(str(BIN / "artemis"), "sim", "scenarios", "--data", str(small_split)),
-            *("--split", "two", "--scenarios", "20"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    listed = invoke(
+        "artemis", "sim", "scenarios", "--data", str(small_split), "--split", "two",
+        "--scenarios", "20",
+    )  # fmt: skip
     assert listed.returncode == 0, listed.stderr
     count = int(listed.stdout.strip().splitlines()[-1].split()[0])
     assert count < 20

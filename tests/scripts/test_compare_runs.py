@@ -32,7 +32,7 @@ def test_pairs_every_run_with_the_baseline_per_traffic(runs: dict[str, Path], tm
     base, other = runs["constant-velocity"], runs["pdm-closed"]
     assert compare.main([str(base), str(other), "--json", str(tmp_path / "c.json")]) == 0
     result = json.loads((tmp_path / "c.json").read_text())
-    a, b = compare.scores(base), compare.scores(other)
+    a, b = compare.scores(compare.ok_rows(base)), compare.scores(compare.ok_rows(other))
     assert set(a) == set(b) == {"non_reactive", "reactive"}
     for traffic in a:
         entry = result["runs"][str(other)][traffic]
